@@ -1,0 +1,53 @@
+"""Run one walk to its end: the single-sample form of every estimator."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mcrender.types import Estimator, EstimatorInfo, Ray
+
+
+def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 8):
+    """One estimate of L along ``ray`` and its per-depth decomposition.
+
+    A pure function of (key, scene, ray, params), safe under ``jit`` and ``vmap``.
+    The walk is unbounded under roulette; ``info.per_bounce[max_depth - 1]`` gathers
+    every term from depth max_depth - 1 on, and the estimate equals
+    ``info.per_bounce.sum(0)``.
+
+    Returns:
+        (estimate [3], :class:`~mcrender.types.EstimatorInfo`)
+    """
+    state = estimator.init(key, scene, ray, params)
+
+    def cond(carry):
+        return ~carry[2]
+
+    def body(carry):
+        state, per_bounce, _, rays, _, _ = carry
+        state, out = estimator.step(state, scene, params)
+        row = jnp.minimum(out.depth, max_depth - 1)
+        per_bounce = per_bounce.at[row].add(out.contribution)
+        return (
+            state,
+            per_bounce,
+            out.done,
+            rays + out.rays,
+            out.depth,
+            out.terminated_by_rr,
+        )
+
+    carry = (
+        state,
+        jnp.zeros((max_depth, 3), jnp.float32),
+        jnp.zeros((), bool),
+        jnp.zeros((), jnp.int32),
+        jnp.zeros((), jnp.int32),
+        jnp.zeros((), bool),
+    )
+    _, per_bounce, _, rays, length, by_rr = jax.lax.while_loop(cond, body, carry)
+    info = EstimatorInfo(
+        per_bounce=per_bounce, path_length=length, terminated_by_rr=by_rr, rays=rays
+    )
+    return per_bounce.sum(0), info

@@ -1,0 +1,236 @@
+"""The direct estimate of L: one path-traced random walk in the directional measure.
+
+At each vertex x_k the walk (PBRT-style, with the lecture's weights w_k):
+
+1. scores the emission found at x_k (always at k = 0; with next-event estimation only
+   there, or MIS-weighted) plus the NEE contribution computed at x_{k-1};
+2. samples one direction (uniform or cosine-weighted hemisphere, pdf in solid angle);
+3. asks the termination policy whether to compute term k + 1 (weight 1/p_k if so);
+4. if it goes on: next-event estimation with **one** shadow ray for all the lights (a
+   point sampled by area on the emitters, converted to the directional measure by
+   G = cos θ_x cos θ_y / r²), then traces the extension ray.
+
+So term L_{k+1} — whether it comes from NEE at x_k or from emission found at x_{k+1} —
+carries the same weight w_{k+1}, and FixedDepth(N) computes exactly L_0 … L_N.
+
+Scoring variants:
+
+* ``collision``: score every vertex (the usual estimator).
+* ``terminal``: score a term only where the walk *ends*: at a vertex whose decision was
+  random (0 < p_k < 1) the term is kept only if the walk stops there, divided by
+  1 - p_k; where the decision is certain (p_k = 1, or the walk must stop) it is kept as
+  is.  Unbiased: E = (1 - p_k) · term / (1 - p_k).  Its variance is larger; comparing
+  both is one of the lecture's questions.
+
+Emission reached by a BSDF-sampled ray is never counted on top of NEE unless MIS
+weights the two (balance or power heuristic, Veach 1997).
+
+References:
+    J. Kajiya. The Rendering Equation. SIGGRAPH 1986.
+    E. Veach. Robust Monte Carlo Methods for Light Transport Simulation. 1997, ch. 9.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from mcrender import termination
+from mcrender.geometry import dot, to_world
+from mcrender.sampling import streams, warps
+from mcrender.scenes import base
+from mcrender.types import Estimator, Ray, StepOutput
+
+__all__ = ["PathOptions", "PathParams", "PathState", "build"]
+
+DIRECTION_SAMPLING = ("cosine", "uniform")
+SCORING = ("collision", "terminal")
+MIS = ("none", "balance", "power")
+
+
+@dataclass(frozen=True)
+class PathOptions:
+    """Build-time (static) options of the path estimator."""
+
+    direction_sampling: str = "cosine"
+    nee: bool = False
+    scoring: str = "collision"
+    mis: str = "none"
+
+    def __post_init__(self):
+        if self.direction_sampling not in DIRECTION_SAMPLING:
+            raise ValueError(
+                f"direction_sampling must be one of {DIRECTION_SAMPLING}, "
+                f"got {self.direction_sampling!r}"
+            )
+        if self.scoring not in SCORING:
+            raise ValueError(f"scoring must be one of {SCORING}, got {self.scoring!r}")
+        if self.mis not in MIS:
+            raise ValueError(f"mis must be one of {MIS}, got {self.mis!r}")
+        if self.mis != "none" and not self.nee:
+            raise ValueError(
+                "mis needs nee = true (it weights NEE against BSDF sampling)"
+            )
+
+    @property
+    def label(self) -> str:
+        parts = ["path", self.direction_sampling]
+        if self.nee:
+            parts.append("nee" if self.mis == "none" else f"nee+mis-{self.mis}")
+        if self.scoring != "collision":
+            parts.append(self.scoring)
+        return "/".join(parts)
+
+
+class PathParams(NamedTuple):
+    """Traced parameters of the path estimator (a sweep over them compiles once)."""
+
+    termination: termination.Termination
+
+
+class PathState(NamedTuple):
+    key: streams.SampleKey
+    origin: jnp.ndarray  # [3] origin of the ray to trace next
+    direction: jnp.ndarray  # [3]
+    throughput: jnp.ndarray  # [3] weight of the emission found by that ray (w_k incl.)
+    nee: jnp.ndarray  # [3] NEE part of the term of the vertex that ray will find
+    depth: jnp.ndarray  # int32: index k of that vertex
+    pdf_dir: jnp.ndarray  # solid-angle pdf of ``direction`` (0 for the query ray)
+
+
+def _mis_weight(kind: str, pdf_a, pdf_b):
+    """Weight of strategy a against b (both pdfs in the same measure)."""
+    if kind == "power":
+        pdf_a, pdf_b = pdf_a * pdf_a, pdf_b * pdf_b
+    total = pdf_a + pdf_b
+    return jnp.where(total > 0.0, pdf_a / jnp.where(total > 0.0, total, 1.0), 0.0)
+
+
+def _init(key, scene, ray: Ray, params: PathParams) -> PathState:
+    del scene, params
+    zero = jnp.zeros(3, jnp.float32)
+    return PathState(
+        key=key,
+        origin=jnp.asarray(ray.origin, jnp.float32),
+        direction=jnp.asarray(ray.direction, jnp.float32),
+        throughput=jnp.ones(3, jnp.float32),
+        nee=zero,
+        depth=jnp.zeros((), jnp.int32),
+        pdf_dir=jnp.zeros((), jnp.float32),
+    )
+
+
+def _step(options: PathOptions, state: PathState, scene, params: PathParams):
+    ops = base.ops(scene)
+    hit = ops.intersect(scene, Ray(state.origin, state.direction))
+    k = state.depth
+    beta = state.throughput
+
+    # --- emission found at x_k -----------------------------------------------------
+    if not options.nee:
+        emitted = beta * hit.emission
+    elif options.mis == "none":
+        emitted = jnp.where(k == 0, 1.0, 0.0) * beta * hit.emission
+    else:
+        pdf_light = ops.emitter_pdf_area(scene, hit, state.origin)
+        cos_light = jnp.abs(dot(hit.normal, state.direction))
+        pdf_light_sa = pdf_light * hit.t * hit.t / jnp.maximum(cos_light, 1e-12)
+        w_bsdf = jnp.where(
+            k == 0, 1.0, _mis_weight(options.mis, state.pdf_dir, pdf_light_sa)
+        )
+        emitted = w_bsdf * beta * hit.emission
+    term = emitted + state.nee
+
+    # --- sample a direction at x_k (solid-angle pdf) ---------------------------------
+    u = streams.uniforms(state.key, k + 1, 0)
+    n = hit.normal
+    if options.direction_sampling == "cosine":
+        local = warps.sample_cosine_hemisphere(u[:2])
+        pdf_dir = warps.cosine_hemisphere_pdf(local[2])
+        bsdf_weight = hit.albedo  # (ρ/π) cos / (cos/π)
+    else:
+        local = warps.sample_uniform_hemisphere(u[:2])
+        pdf_dir = warps.uniform_hemisphere_pdf(local[2])
+        bsdf_weight = hit.albedo * (2.0 * local[2])  # (ρ/π) cos · 2π
+    wi = to_world(local, n)
+    beta_next = beta * bsdf_weight
+
+    # --- termination: compute term k + 1 or stop -------------------------------------
+    survive, rr_weight, p = termination.decide(params.termination, beta_next, k, u[2])
+    survive = survive & hit.valid
+    if options.scoring == "collision":
+        out = term
+    else:
+        certain = (p >= 1.0) | ~hit.valid
+        stop_weight = 1.0 / jnp.maximum(1.0 - p, 1e-30)
+        out = jnp.where(certain, 1.0, jnp.where(survive, 0.0, stop_weight)) * term
+
+    # --- next-event estimation for term k + 1: one shadow ray for all the lights ----
+    rays = jnp.ones((), jnp.int32)
+    if options.nee:
+        light = ops.sample_emitter(
+            scene, streams.uniforms(state.key, k + 1, 1), hit.point
+        )
+        d = light.point - hit.point
+        r2 = dot(d, d)
+        wl = d * jnp.where(r2 > 0.0, 1.0 / jnp.sqrt(jnp.where(r2 > 0.0, r2, 1.0)), 0.0)
+        cos_x = dot(n, wl)
+        cos_y = -dot(light.normal, wl)
+        ok = (
+            survive
+            & (r2 > 0.0)
+            & (cos_x > 0.0)
+            & (cos_y > 0.0)
+            & (light.pdf_area > 0.0)
+        )
+        visible = ops.visible(scene, hit.point, light.point)
+        geometry = cos_x * cos_y / jnp.where(r2 > 0.0, r2, 1.0)
+        pdf_area = jnp.where(light.pdf_area > 0.0, light.pdf_area, 1.0)
+        f = hit.albedo / jnp.pi
+        nee = beta * rr_weight * f * light.emission * (geometry / pdf_area)
+        if options.mis != "none":
+            if options.direction_sampling == "cosine":
+                pdf_bsdf_sa = cos_x / jnp.pi
+            else:
+                pdf_bsdf_sa = jnp.float32(0.5 / jnp.pi)
+            pdf_light_sa = pdf_area * r2 / jnp.maximum(cos_y, 1e-12)
+            nee = nee * _mis_weight(options.mis, pdf_light_sa, pdf_bsdf_sa)
+        nee = jnp.where(ok & visible, 1.0, 0.0) * nee
+        rays = rays + survive.astype(jnp.int32)
+    else:
+        nee = jnp.zeros(3, jnp.float32)
+
+    new_state = PathState(
+        key=state.key,
+        origin=ops.spawn(scene, hit.point, n, wi),
+        direction=wi,
+        throughput=beta_next * rr_weight,
+        nee=nee,
+        depth=k + 1,
+        pdf_dir=pdf_dir,
+    )
+    output = StepOutput(
+        contribution=out,
+        depth=k,
+        rays=rays,
+        done=~survive,
+        terminated_by_rr=hit.valid & ~survive & (p > 0.0),
+    )
+    return new_state, output
+
+
+@functools.cache
+def build(options: PathOptions = PathOptions()) -> Estimator:
+    """The path estimator for ``options`` (memoised: equal options, same functions).
+
+    ``params`` is a :class:`PathParams`; the scene may be any registered scene type.
+    """
+    return Estimator(
+        name=options.label,
+        options=options,
+        init=_init,
+        step=functools.partial(_step, options),
+    )

@@ -1,0 +1,137 @@
+"""Counter-based random streams: uniforms addressed by (seed, query, sample, bounce).
+
+Every random number an estimator uses is a pure function of its *address*:
+
+    u = hash(seed, query, sample, bounce, block)[lane]       (4 uniforms per block)
+
+so a result does not depend on the batch size, the lane layout or the device count, a
+single path can be replayed from its address, and two estimators given the same seed
+share random numbers (common random numbers make comparisons less noisy).
+
+The hash is ``pcg4d`` (Jarzynski & Olano, "Hash Functions for GPU Rendering", JCGT
+2020) applied twice with the seed injected between rounds; one round of pcg4d passes
+TestU01's BigCrush on a counter, two rounds remove the remaining low-bit correlations
+between neighbouring counters.  It costs ~24 integer multiplies for 4 uniforms, several
+times cheaper than threefry (see PERF-NOTES.md, lesson 2), and, unlike ``rbg`` keys, is
+correct under ``vmap``.
+
+Only this module turns addresses into uniforms: warps take uniforms, so a
+quasi-Monte-Carlo stream can replace this one.
+
+References:
+    M. Jarzynski, M. Olano. Hash Functions for GPU Rendering. JCGT 9(3), 2020.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "SampleKey",
+    "BLOCKS_PER_BOUNCE",
+    "make_key",
+    "seed_from_key",
+    "uniforms",
+    "hash4",
+]
+
+#: Blocks of 4 uniforms reserved for each bounce (16 dimensions per bounce).
+BLOCKS_PER_BOUNCE = 4
+
+_U32 = jnp.uint32
+
+
+class SampleKey(NamedTuple):
+    """The address of one sample: which seed, which query (pixel, ray), which sample."""
+
+    seed: jax.Array  # uint32 []
+    query: jax.Array  # uint32 []
+    sample: jax.Array  # uint32 []
+
+
+def make_key(seed, query, sample) -> SampleKey:
+    """Build a :class:`SampleKey` from integers (traced or not)."""
+    return SampleKey(
+        jnp.asarray(seed, dtype=_U32),
+        jnp.asarray(query, dtype=_U32),
+        jnp.asarray(sample, dtype=_U32),
+    )
+
+
+def seed_from_key(key: jax.Array) -> jax.Array:
+    """Derive a uint32 stream seed from a JAX PRNG key (typed or raw)."""
+    return jax.random.bits(key, (), dtype=jnp.uint32)
+
+
+def _pcg4d_round(x, y, z, w, m=_U32):
+    # ``m`` is the uint32 scalar type of the array library (jnp or np), so the host
+    # twin below runs exactly the same arithmetic.
+    x = x * m(1664525) + m(1013904223)
+    y = y * m(1664525) + m(1013904223)
+    z = z * m(1664525) + m(1013904223)
+    w = w * m(1664525) + m(1013904223)
+    x = x + y * w
+    y = y + z * x
+    z = z + x * y
+    w = w + y * z
+    x = x ^ (x >> m(16))
+    y = y ^ (y >> m(16))
+    z = z ^ (z >> m(16))
+    w = w ^ (w >> m(16))
+    x = x + y * w
+    y = y + z * x
+    z = z + x * y
+    w = w + y * z
+    return x, y, z, w
+
+
+def _hash4(a, b, c, d, m):
+    x, y, z, w = _pcg4d_round(a, b, c, d, m)
+    return _pcg4d_round(x ^ d, y ^ m(0x9E3779B9), z, w ^ a, m)
+
+
+def hash4(a, b, c, d):
+    """Hash four uint32 words to four uint32 words (two pcg4d rounds)."""
+    a, b, c, d = (jnp.asarray(v, dtype=_U32) for v in (a, b, c, d))
+    return _hash4(a, b, c, d, _U32)
+
+
+def _to_unit(bits):
+    # 24 high bits -> float32 in [0, 1) exactly representable, never 1.0.
+    return (bits >> _U32(8)).astype(jnp.float32) * jnp.float32(1.0 / (1 << 24))
+
+
+def uniforms(key: SampleKey, bounce, block: int = 0) -> jax.Array:
+    """Four independent uniforms in [0, 1) at address (key, bounce, block).
+
+    Args:
+        key: the sample's address.
+        bounce: path depth (int, may be traced); the camera or query ray uses 0.
+        block: which block of 4 uniforms within the bounce, 0 <= block < 4 (static).
+
+    Returns:
+        float32 array of shape (4,).
+    """
+    counter = jnp.asarray(bounce, dtype=_U32) * _U32(BLOCKS_PER_BOUNCE) + _U32(block)
+    x, y, z, w = hash4(key.sample, key.query, counter, key.seed)
+    return jnp.stack([_to_unit(x), _to_unit(y), _to_unit(z), _to_unit(w)], axis=-1)
+
+
+def uniforms_numpy(seed: int, query, sample, bounce, block: int = 0) -> np.ndarray:
+    """NumPy twin of :func:`uniforms` (same bits), for host reference code."""
+    m = np.uint32
+    with np.errstate(over="ignore"):
+        a = np.asarray(sample, dtype=m)
+        shape = np.broadcast_shapes(a.shape, np.shape(query), np.shape(bounce))
+        a = np.broadcast_to(a, shape)
+        b = np.broadcast_to(np.asarray(query, dtype=m), shape)
+        c = np.broadcast_to(np.asarray(bounce, dtype=m), shape)
+        c = c * m(BLOCKS_PER_BOUNCE) + m(block)
+        d = np.full(shape, seed, dtype=m)
+        x, y, z, w = _hash4(a, b, c, d, m)
+    out = np.stack([x, y, z, w], axis=-1) >> m(8)
+    return out.astype(np.float32) * np.float32(1.0 / (1 << 24))

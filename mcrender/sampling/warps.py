@@ -1,0 +1,155 @@
+"""Warps: maps from uniforms in [0,1)^2 to samples, with their pdf and inverse.
+
+Each warp is a triplet ``sample_*(u) -> x``, ``*_pdf(...)`` and ``invert_*(x) -> u``.
+Directions are in the local frame (z is the normal); pdfs of directions are per unit
+solid angle, pdfs of points per unit area (the measure is in the name where it could be
+ambiguous).  Warps take uniforms, never keys (see :mod:`mcrender.sampling.streams`).
+
+References:
+    M. Pharr, W. Jakob, G. Humphreys. Physically Based Rendering, 4th ed., ch. A.5.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+__all__ = [
+    "sample_uniform_hemisphere",
+    "uniform_hemisphere_pdf",
+    "invert_uniform_hemisphere",
+    "sample_cosine_hemisphere",
+    "cosine_hemisphere_pdf",
+    "invert_cosine_hemisphere",
+    "sample_uniform_sphere",
+    "uniform_sphere_pdf",
+    "invert_uniform_sphere",
+    "sample_uniform_cap",
+    "uniform_cap_pdf",
+    "invert_uniform_cap",
+    "sample_uniform_triangle",
+    "uniform_triangle_pdf_area",
+    "invert_uniform_triangle",
+]
+
+_TWO_PI = 2.0 * jnp.pi
+_INV_TWO_PI = 1.0 / (2.0 * jnp.pi)
+
+
+def _from_z_phi(z, u1):
+    # Direction with cosine z and azimuth 2*pi*u1.
+    r = jnp.sqrt(jnp.maximum(0.0, 1.0 - z * z))
+    phi = _TWO_PI * u1
+    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], axis=-1)
+
+
+def _azimuth_fraction(w):
+    # atan2 in [-pi, pi] -> [0, 1)
+    frac = jnp.arctan2(w[..., 1], w[..., 0]) * _INV_TWO_PI
+    return jnp.where(frac < 0.0, frac + 1.0, frac)
+
+
+# --- uniform hemisphere: pdf 1/(2 pi) per unit solid angle -------------------------
+
+
+def sample_uniform_hemisphere(u):
+    """Direction uniform over the hemisphere z >= 0 (solid angle measure)."""
+    return _from_z_phi(u[..., 0], u[..., 1])
+
+
+def uniform_hemisphere_pdf(cos_theta):
+    """pdf_solid_angle of :func:`sample_uniform_hemisphere`: 1/(2 pi) for cos >= 0."""
+    return jnp.where(cos_theta >= 0.0, _INV_TWO_PI, 0.0)
+
+
+def invert_uniform_hemisphere(w):
+    """Uniforms that :func:`sample_uniform_hemisphere` maps to ``w``."""
+    return jnp.stack([w[..., 2], _azimuth_fraction(w)], axis=-1)
+
+
+# --- cosine-weighted hemisphere: pdf cos(theta)/pi (Malley, polar form) ------------
+
+
+def sample_cosine_hemisphere(u):
+    """Direction with density cos(theta)/pi over the hemisphere (solid angle)."""
+    return _from_z_phi(jnp.sqrt(jnp.maximum(0.0, 1.0 - u[..., 0])), u[..., 1])
+
+
+def cosine_hemisphere_pdf(cos_theta):
+    """pdf_solid_angle of :func:`sample_cosine_hemisphere`: max(cos, 0)/pi."""
+    return jnp.maximum(cos_theta, 0.0) / jnp.pi
+
+
+def invert_cosine_hemisphere(w):
+    """Uniforms that :func:`sample_cosine_hemisphere` maps to ``w``."""
+    z = w[..., 2]
+    return jnp.stack([1.0 - z * z, _azimuth_fraction(w)], axis=-1)
+
+
+# --- uniform sphere: pdf 1/(4 pi) --------------------------------------------------
+
+
+def sample_uniform_sphere(u):
+    """Direction uniform over the whole unit sphere (solid angle measure)."""
+    return _from_z_phi(1.0 - 2.0 * u[..., 0], u[..., 1])
+
+
+def uniform_sphere_pdf(w=None):
+    """pdf_solid_angle of :func:`sample_uniform_sphere`: 1/(4 pi)."""
+    del w
+    return jnp.float32(1.0 / (4.0 * jnp.pi))
+
+
+def invert_uniform_sphere(w):
+    """Uniforms that :func:`sample_uniform_sphere` maps to ``w``."""
+    return jnp.stack([(1.0 - w[..., 2]) * 0.5, _azimuth_fraction(w)], axis=-1)
+
+
+# --- uniform spherical cap z >= cos_max: pdf 1/(2 pi (1 - cos_max)) ---------------
+
+
+def sample_uniform_cap(u, cos_max):
+    """Direction uniform over the cap {z >= cos_max} of the unit sphere.
+
+    With ``cos_max = -1`` this is the whole sphere; scaled by a radius R the points are
+    uniform *by area* on the cap, with pdf_area = pdf / R^2.
+    """
+    z = 1.0 - u[..., 0] * (1.0 - cos_max)
+    return _from_z_phi(z, u[..., 1])
+
+
+def uniform_cap_pdf(cos_theta, cos_max):
+    """pdf_solid_angle of :func:`sample_uniform_cap` (0 outside the cap)."""
+    inside = cos_theta >= cos_max
+    return jnp.where(inside, 1.0 / (_TWO_PI * (1.0 - cos_max)), 0.0)
+
+
+def invert_uniform_cap(w, cos_max):
+    """Uniforms that :func:`sample_uniform_cap` maps to ``w``."""
+    u0 = (1.0 - w[..., 2]) / (1.0 - cos_max)
+    return jnp.stack([u0, _azimuth_fraction(w)], axis=-1)
+
+
+# --- uniform triangle by area ------------------------------------------------------
+
+
+def sample_uniform_triangle(u):
+    """Barycentrics (b0, b1, b2) of a point uniform by area on a triangle."""
+    s = jnp.sqrt(u[..., 0])
+    b0 = 1.0 - s
+    b1 = u[..., 1] * s
+    return jnp.stack([b0, b1, 1.0 - b0 - b1], axis=-1)
+
+
+def uniform_triangle_pdf_area(area):
+    """pdf_area of :func:`sample_uniform_triangle` on a triangle of this area."""
+    return 1.0 / area
+
+
+def invert_uniform_triangle(b):
+    """Uniforms that :func:`sample_uniform_triangle` maps to barycentrics ``b``."""
+    one_minus_b0 = 1.0 - b[..., 0]
+    u0 = one_minus_b0 * one_minus_b0
+    u1 = jnp.where(
+        one_minus_b0 > 0.0, b[..., 1] / jnp.maximum(one_minus_b0, 1e-30), 0.0
+    )
+    return jnp.stack([u0, u1], axis=-1)

@@ -1,0 +1,133 @@
+"""Termination policies: fixed-depth truncation and Russian roulette.
+
+A policy decides, before a walk extends from depth k to k + 1 (i.e. before term
+L_{k+1} is computed), whether to go on.  Every policy is one pytree,
+:class:`Termination`, whose fields are *arrays*: the survival probability at depth k is
+
+    p_k = 0                                    if k >= max_depth       (truncation)
+    p_k = 1                                    if k <  rr_start         (deterministic)
+    p_k = 1 - q                                constant roulette
+    p_k = min(max_c throughput_c, max_survival)   throughput-driven roulette
+
+and a surviving walk multiplies its weight by 1/p_k, so that E[survive · weight] = 1
+whenever p_k > 0 (Arvo & Kirk 1990).  This is the lecture's rule: w_0 = 1,
+w_k = w_{k-1} for k <= N0, then w_k = w_{k-1} / (1 - q) if u > q, else stop.
+
+Because the fields are traced, a sweep over q, N0, N or the kind of policy reuses one
+compiled program: only the values change.
+
+References:
+    J. Arvo, D. Kirk. Particle Transport and Image Synthesis. SIGGRAPH 1990.
+    M. Pharr, W. Jakob, G. Humphreys. PBRT, 4th ed., §13.1.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+__all__ = [
+    "Termination",
+    "FixedDepth",
+    "RussianRoulette",
+    "ThroughputRoulette",
+    "survival_probability",
+    "decide",
+    "describe",
+    "UNBOUNDED",
+]
+
+#: Depth used for "no truncation" (int32 large enough never to be reached).
+UNBOUNDED = 2**30
+
+
+class Termination(NamedTuple):
+    """Unified termination policy (all fields are arrays, hence traced)."""
+
+    max_depth: jnp.ndarray  # int32: no term beyond this depth (UNBOUNDED: none)
+    rr_start: jnp.ndarray  # int32: roulette decides from this depth on
+    q: jnp.ndarray  # float32: constant termination probability (when not throughput)
+    throughput_driven: jnp.ndarray  # bool: p from the throughput instead of 1 - q
+    max_survival: jnp.ndarray  # float32: cap on p for throughput-driven roulette
+
+
+def _make(max_depth, rr_start, q, throughput_driven, max_survival) -> Termination:
+    return Termination(
+        max_depth=jnp.asarray(max_depth, jnp.int32),
+        rr_start=jnp.asarray(rr_start, jnp.int32),
+        q=jnp.asarray(q, jnp.float32),
+        throughput_driven=jnp.asarray(throughput_driven, bool),
+        max_survival=jnp.asarray(max_survival, jnp.float32),
+    )
+
+
+def _check_depth(value, name: str) -> None:
+    if isinstance(value, (int, float)) and (value < 0 or value != int(value)):
+        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+
+
+def FixedDepth(max_depth) -> Termination:  # noqa: N802 (reads as a type)
+    """Truncation after N bounces: terms L_0 … L_N only (biased by -Σ_{k>N} L_k)."""
+    _check_depth(max_depth, "max_depth")
+    return _make(max_depth, UNBOUNDED, 0.0, False, 1.0)
+
+
+def RussianRoulette(q, start_depth=0) -> Termination:  # noqa: N802
+    """Constant-q roulette after ``start_depth`` deterministic bounces (unbiased).
+
+    Args:
+        q: termination probability in (0, 1); survivors are weighted by 1/(1 - q).
+        start_depth: N0 >= 0 bounces before the first roulette decision.
+    """
+    if isinstance(q, (int, float)) and not (0.0 < q < 1.0):
+        raise ValueError(f"q must lie in (0, 1), got {q!r}")
+    _check_depth(start_depth, "start_depth")
+    return _make(UNBOUNDED, start_depth, q, False, 1.0)
+
+
+def ThroughputRoulette(start_depth=0, max_survival=0.95) -> Termination:  # noqa: N802
+    """Roulette with survival min(max throughput, max_survival), as Mitsuba and PBRT do.
+
+    The throughput includes the BSDF weight of the bounce about to be taken and the
+    earlier roulette weights; ``max_survival`` < 1 guarantees termination even where
+    the throughput stays at 1.
+    """
+    _check_depth(start_depth, "start_depth")
+    if isinstance(max_survival, (int, float)) and not (0.0 < max_survival < 1.0):
+        raise ValueError(f"max_survival must lie in (0, 1), got {max_survival!r}")
+    return _make(UNBOUNDED, start_depth, 0.0, True, max_survival)
+
+
+def survival_probability(policy: Termination, throughput, depth):
+    """p_k: probability that a walk at depth ``depth`` computes term depth + 1."""
+    roulette = jnp.where(
+        policy.throughput_driven,
+        jnp.minimum(jnp.max(throughput, axis=-1), policy.max_survival),
+        1.0 - policy.q,
+    )
+    p = jnp.where(depth < policy.rr_start, 1.0, roulette)
+    return jnp.where(depth >= policy.max_depth, 0.0, p).astype(jnp.float32)
+
+
+def decide(policy: Termination, throughput, depth, u):
+    """``(survive, weight, p)`` for one decision from a uniform ``u`` in [0, 1).
+
+    E[survive * weight] = 1 whenever p > 0.
+    """
+    p = survival_probability(policy, throughput, depth)
+    survive = u < p
+    weight = jnp.where(p > 0.0, 1.0 / jnp.where(p > 0.0, p, 1.0), 0.0)
+    return survive, weight, p
+
+
+def describe(policy: Termination) -> str:
+    """Readable one-line description of a concrete policy."""
+    max_depth = int(policy.max_depth)
+    rr_start = int(policy.rr_start)
+    if rr_start >= UNBOUNDED or max_depth < UNBOUNDED and rr_start >= max_depth:
+        return f"FixedDepth({max_depth})"
+    if bool(policy.throughput_driven):
+        cap = float(policy.max_survival)
+        return f"ThroughputRoulette(start={rr_start}, max_survival={cap:g})"
+    return f"RussianRoulette(q={float(policy.q):g}, start={rr_start})"
