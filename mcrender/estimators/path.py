@@ -59,6 +59,9 @@ class PathOptions:
     nee: bool = False
     scoring: str = "collision"
     mis: str = "none"
+    #: False drops the 1/p roulette weight: a *biased* estimator, kept on purpose as
+    #: the negative control that unbiasedness tests must reject.
+    roulette_reweighting: bool = True
 
     def __post_init__(self):
         if self.direction_sampling not in DIRECTION_SAMPLING:
@@ -82,6 +85,8 @@ class PathOptions:
             parts.append("nee" if self.mis == "none" else f"nee+mis-{self.mis}")
         if self.scoring != "collision":
             parts.append(self.scoring)
+        if not self.roulette_reweighting:
+            parts.append("unweighted-rr")
         return "/".join(parts)
 
 
@@ -161,11 +166,15 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
     # --- termination: compute term k + 1 or stop -------------------------------------
     survive, rr_weight, p = termination.decide(params.termination, beta_next, k, u[2])
     survive = survive & hit.valid
+    if not options.roulette_reweighting:
+        rr_weight = jnp.ones_like(rr_weight)
     if options.scoring == "collision":
         out = term
     else:
         certain = (p >= 1.0) | ~hit.valid
         stop_weight = 1.0 / jnp.maximum(1.0 - p, 1e-30)
+        if not options.roulette_reweighting:
+            stop_weight = 1.0
         out = jnp.where(certain, 1.0, jnp.where(survive, 0.0, stop_weight)) * term
 
     # --- next-event estimation for term k + 1: one shadow ray for all the lights ----
