@@ -27,5 +27,9 @@ def intersect_sphere_inside(origin, direction, center, radius):
     root = jnp.sqrt(jnp.maximum(disc, 0.0))
     denom = -b - root
     t_far = jnp.where(b < 0.0, -b + root, c / jnp.where(denom != 0.0, denom, -1.0))
-    valid = (disc >= 0.0) & (t_far > 0.0)
+    # An origin on the sphere is only on it to float32 rounding (|c'| ~ 1e-7 R^2): a
+    # grazing ray (b^2 ~ |c'|) may then see a slightly negative discriminant and would
+    # escape a closed sphere.  Accept it as tangent (root 0) within that rounding.
+    tolerance = 1e-5 * radius * radius
+    valid = (disc >= -tolerance) & (t_far > 0.0)
     return t_far, valid

@@ -130,8 +130,11 @@ def _intersect(scene: SphereScene, ray: Ray) -> Hit:
     t, valid = intersect_sphere_inside(
         ray.origin, ray.direction, scene.center, scene.radius
     )
-    point = ray.origin + t * ray.direction
-    normal = (scene.center - point) / scene.radius  # inward: faces the interior
+    # Project the hit back onto the sphere: without it float32 rounding lets the
+    # vertices of a long walk drift off the surface.
+    offset = ray.origin + t * ray.direction - scene.center
+    normal = -offset / jnp.sqrt(jnp.sum(offset * offset))  # inward: faces the interior
+    point = scene.center - scene.radius * normal
     emission = jnp.where(_in_cap(scene, point), 1.0, 0.0) * scene.emission
     return Hit(
         valid=valid,

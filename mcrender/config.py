@@ -1,0 +1,527 @@
+"""Experiment configs: TOML files mapped onto frozen dataclasses, strictly validated.
+
+A config is *data*: it is parsed with :mod:`tomllib`, never evaluated.  Every key is
+checked (unknown keys, wrong types, values outside their domain, missing fields), and
+the first problem is raised as a :class:`ConfigError` naming the file and the key, e.g.
+``configs/q.toml: estimators[2].q: must lie in (0, 1), got 1.5``.
+
+Layout of a config::
+
+    name = "quickstart"          # optional, defaults to the file name
+    description = "..."          # optional
+    seed = 1                     # stream seed (uint32)
+    samples = 100000             # samples per configuration
+    record_depth = 8             # rows of per-depth statistics (last: all deeper)
+    alpha = 1e-4                 # level of the bias tests (Sidak-split over the rows)
+
+    [scene]
+    type = "furnace"             # "furnace" | "cap"
+    radius = 1.0
+    albedo = 0.8                 # a number, [[r, g, b]], or a list (a sweep)
+    emission = 1.0
+    area_fraction = 0.25         # cap only
+
+    [query]                      # the ray whose radiance is estimated
+    origin = [0.0, 0.0, 0.0]
+    direction = [0.0, 0.0, 1.0]
+
+    [[estimators]]               # one or more; a list value in an entry is a grid axis
+    estimator = "path"
+    direction_sampling = "cosine"   # "cosine" | "uniform"
+    nee = false
+    mis = "none"                 # "none" | "balance" | "power" (needs nee)
+    scoring = "collision"        # "collision" | "terminal"
+    termination = "roulette"     # "fixed" | "roulette" | "throughput"
+    q = [0.1, 0.3, 0.5]          # roulette
+    start_depth = 0              # roulette / throughput: deterministic bounces first
+    depth = 4                    # fixed: N
+    max_survival = 0.95          # throughput
+
+    [plot]
+    kind = "mean-ci"             # "mean-ci" | "none"
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+__all__ = [
+    "ConfigError",
+    "SceneConfig",
+    "QueryConfig",
+    "EstimatorConfig",
+    "ExperimentConfig",
+    "load",
+    "loads",
+    "to_toml",
+]
+
+SCENE_TYPES = ("furnace", "cap")
+TERMINATIONS = ("fixed", "roulette", "throughput")
+PLOT_KINDS = ("mean-ci", "none")
+
+
+class ConfigError(ValueError):
+    """A config problem; ``str()`` is one line naming the file and the key."""
+
+    def __init__(self, source: str, key: str, message: str):
+        self.source, self.key, self.message = source, key, message
+        where = f"{source}: {key}: " if key else f"{source}: "
+        super().__init__(where + message)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    type: str
+    radius: float = 1.0
+    albedo: tuple[float, ...] = (0.8,)
+    emission: tuple[float, ...] = (1.0,)
+    area_fraction: float = 1.0
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def build(self):
+        """The scene pytree (raises SceneError for values outside their domain)."""
+        from mcrender.scenes import analytic
+
+        albedo = self.albedo[0] if len(self.albedo) == 1 else self.albedo
+        emission = self.emission[0] if len(self.emission) == 1 else self.emission
+        return analytic.cap_sphere(
+            self.radius, albedo, emission, self.area_fraction, self.center
+        )
+
+    @property
+    def label(self) -> str:
+        albedo = "/".join(f"{a:g}" for a in self.albedo)
+        if self.type == "cap":
+            return f"cap(rho={albedo}, a={self.area_fraction:g})"
+        return f"furnace(rho={albedo})"
+
+
+@dataclass(frozen=True)
+class QueryConfig:
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    estimator: str = "path"
+    direction_sampling: str = "cosine"
+    nee: bool = False
+    mis: str = "none"
+    scoring: str = "collision"
+    termination: str = "roulette"
+    q: float | None = None
+    start_depth: int = 0
+    depth: int | None = None
+    max_survival: float = 0.95
+
+    def options(self):
+        from mcrender.estimators import path
+
+        return path.PathOptions(
+            direction_sampling=self.direction_sampling,
+            nee=self.nee,
+            scoring=self.scoring,
+            mis=self.mis,
+        )
+
+    def policy(self):
+        from mcrender import termination as t
+
+        if self.termination == "fixed":
+            return t.FixedDepth(self.depth)
+        if self.termination == "roulette":
+            return t.RussianRoulette(self.q, self.start_depth)
+        return t.ThroughputRoulette(self.start_depth, self.max_survival)
+
+    @property
+    def depth_column(self) -> int:
+        """N for fixed depth, the start depth N0 for roulette."""
+        return self.depth if self.termination == "fixed" else self.start_depth
+
+    @property
+    def label(self) -> str:
+        opts = self.options().label
+        if self.termination == "fixed":
+            return f"{opts} N={self.depth}"
+        if self.termination == "roulette":
+            start = f" N0={self.start_depth}" if self.start_depth else ""
+            return f"{opts} q={self.q:g}{start}"
+        return f"{opts} throughput-rr N0={self.start_depth} pmax={self.max_survival:g}"
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    name: str
+    scenes: tuple[SceneConfig, ...]
+    estimators: tuple[EstimatorConfig, ...]
+    description: str = ""
+    seed: int = 0
+    samples: int = 100_000
+    record_depth: int = 8
+    alpha: float = 1e-4
+    query: QueryConfig = field(default_factory=QueryConfig)
+    plot: str = "mean-ci"
+    source: str = "<config>"
+    raw: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def with_overrides(self, samples: int | None = None, seed: int | None = None):
+        raw = dict(self.raw)
+        if samples is not None:
+            raw["samples"] = samples
+        if seed is not None:
+            raw["seed"] = seed
+        return replace(
+            self,
+            samples=self.samples if samples is None else samples,
+            seed=self.seed if seed is None else seed,
+            raw=raw,
+        )
+
+
+# --- validation helpers -------------------------------------------------------
+
+
+class _Checker:
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, message: str):
+        raise ConfigError(self.source, key, message)
+
+    def table(self, value, key: str) -> dict:
+        if not isinstance(value, dict):
+            self.fail(key, f"must be a table, got {_kind(value)}")
+        return value
+
+    def keys(self, table: dict, allowed, key: str) -> None:
+        for k in table:
+            if k not in allowed:
+                prefix = f"{key}." if key else ""
+                known = ", ".join(sorted(allowed))
+                self.fail(f"{prefix}{k}", f"unknown key (known keys: {known})")
+
+    def integer(self, value, key: str, minimum: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(key, f"must be an integer, got {_kind(value)} {value!r}")
+        if minimum is not None and value < minimum:
+            self.fail(key, f"must be >= {minimum}, got {value}")
+        return value
+
+    def number(self, value, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            self.fail(key, f"must be a number, got {_kind(value)} {value!r}")
+        if not math.isfinite(value):
+            self.fail(key, f"must be finite, got {value!r}")
+        return float(value)
+
+    def boolean(self, value, key: str) -> bool:
+        if not isinstance(value, bool):
+            self.fail(key, f"must be true or false, got {_kind(value)} {value!r}")
+        return value
+
+    def string(self, value, key: str, choices=None) -> str:
+        if not isinstance(value, str):
+            self.fail(key, f"must be a string, got {_kind(value)} {value!r}")
+        if choices is not None and value not in choices:
+            self.fail(
+                key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}"
+            )
+        return value
+
+    def vector(self, value, key: str) -> tuple[float, float, float]:
+        if not isinstance(value, list) or len(value) != 3:
+            self.fail(key, f"must be a list of 3 numbers, got {value!r}")
+        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(value))
+
+
+def _kind(value) -> str:
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
+
+
+def _axis(value) -> list:
+    """A grid axis: lists expand, scalars are one-point axes."""
+    return list(value) if isinstance(value, list) else [value]
+
+
+# --- scenes -------------------------------------------------------------------
+
+_SCENE_KEYS = {"type", "radius", "albedo", "emission", "area_fraction", "center"}
+
+
+def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
+    table = c.table(raw, "scene")
+    c.keys(table, _SCENE_KEYS, "scene")
+    if "type" not in table:
+        c.fail("scene.type", f"missing (one of {', '.join(SCENE_TYPES)})")
+    kind = c.string(table["type"], "scene.type", SCENE_TYPES)
+    radius = c.number(table.get("radius", 1.0), "scene.radius")
+    if radius <= 0:
+        c.fail("scene.radius", f"must be > 0, got {radius:g}")
+    if kind == "furnace":
+        if "area_fraction" in table:
+            c.fail("scene.area_fraction", "only a 'cap' scene has an emitting cap")
+        fraction = 1.0
+    else:
+        fraction = c.number(table.get("area_fraction", 0.25), "scene.area_fraction")
+        if not 0.0 < fraction <= 1.0:
+            c.fail("scene.area_fraction", f"must lie in (0, 1], got {fraction:g}")
+    center = c.vector(table.get("center", [0.0, 0.0, 0.0]), "scene.center")
+    emission = _colour(c, table.get("emission", 1.0), "scene.emission", sweep=False)[0]
+    for e in emission:
+        if e < 0:
+            c.fail("scene.emission", f"must be >= 0, got {e:g}")
+    scenes = []
+    for albedo in _colour(c, table.get("albedo", 0.8), "scene.albedo", sweep=True):
+        for a in albedo:
+            if not 0.0 <= a < 1.0:
+                c.fail("scene.albedo", f"must lie in [0, 1), got {a:g}")
+        scenes.append(SceneConfig(kind, radius, albedo, emission, fraction, center))
+    return tuple(scenes)
+
+
+def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]]:
+    """A number, an RGB triple written [[r, g, b]], or (sweep) a list of numbers."""
+    if isinstance(value, list):
+        if not value:
+            c.fail(key, "must not be empty")
+        if all(isinstance(v, list) for v in value):
+            out = []
+            for i, v in enumerate(value):
+                if len(v) != 3:
+                    c.fail(f"{key}[{i}]", f"an RGB value has 3 numbers, got {v!r}")
+                out.append(tuple(c.number(x, f"{key}[{i}]") for x in v))
+            if not sweep and len(out) != 1:
+                c.fail(key, "takes one value here (no sweep)")
+            return out
+        numbers = [c.number(v, f"{key}[{i}]") for i, v in enumerate(value)]
+        if not sweep:
+            if len(numbers) != 3:
+                c.fail(key, f"must be a number or 3 numbers (RGB), got {value!r}")
+            return [tuple(numbers)]
+        return [(v,) for v in numbers]
+    return [(c.number(value, key),)]
+
+
+# --- estimators ---------------------------------------------------------------
+
+_ESTIMATOR_KEYS = {
+    "estimator",
+    "direction_sampling",
+    "nee",
+    "mis",
+    "scoring",
+    "termination",
+    "q",
+    "start_depth",
+    "depth",
+    "max_survival",
+}
+_GRID_KEYS = _ESTIMATOR_KEYS - {"estimator"}
+
+
+def _estimators(c: _Checker, raw) -> tuple[EstimatorConfig, ...]:
+    from mcrender.estimators import path, registry
+
+    if not isinstance(raw, list) or not raw:
+        c.fail("estimators", "must be a non-empty list of [[estimators]] tables")
+    out: list[EstimatorConfig] = []
+    for i, entry in enumerate(raw):
+        key = f"estimators[{i}]"
+        entry = c.table(entry, key)
+        c.keys(entry, _ESTIMATOR_KEYS, key)
+        name = c.string(
+            entry.get("estimator", "path"), f"{key}.estimator", registry.names()
+        )
+        axes = {k: _axis(v) for k, v in entry.items() if k in _GRID_KEYS}
+        for k, values in axes.items():
+            if not values:
+                c.fail(f"{key}.{k}", "an empty list gives no configuration")
+        names = list(axes)
+        for combo in itertools.product(*(axes[k] for k in names)):
+            values = dict(zip(names, combo, strict=True))
+            out.append(_estimator(c, key, name, values, path))
+    return tuple(out)
+
+
+def _estimator(c: _Checker, key: str, name: str, v: dict, path) -> EstimatorConfig:
+    g = f"{key}."
+    termination = c.string(
+        v.get("termination", "roulette"), g + "termination", TERMINATIONS
+    )
+    cfg = EstimatorConfig(
+        estimator=name,
+        direction_sampling=c.string(
+            v.get("direction_sampling", "cosine"),
+            g + "direction_sampling",
+            path.DIRECTION_SAMPLING,
+        ),
+        nee=c.boolean(v.get("nee", False), g + "nee"),
+        mis=c.string(v.get("mis", "none"), g + "mis", path.MIS),
+        scoring=c.string(v.get("scoring", "collision"), g + "scoring", path.SCORING),
+        termination=termination,
+        start_depth=c.integer(v.get("start_depth", 0), g + "start_depth", 0),
+        max_survival=c.number(v.get("max_survival", 0.95), g + "max_survival"),
+    )
+    if cfg.mis != "none" and not cfg.nee:
+        c.fail(g + "mis", "needs nee = true (MIS weights NEE against BSDF sampling)")
+    if termination == "fixed":
+        for k in ("q", "start_depth", "max_survival"):
+            if k in v:
+                c.fail(g + k, "does not apply to termination = 'fixed' (use depth)")
+        if "depth" not in v:
+            c.fail(g + "depth", "missing (fixed-depth truncation needs N)")
+        cfg = replace(cfg, depth=c.integer(v["depth"], g + "depth", 0))
+    elif termination == "roulette":
+        for k in ("depth", "max_survival"):
+            if k in v:
+                c.fail(g + k, "does not apply to termination = 'roulette'")
+        if "q" not in v:
+            c.fail(g + "q", "missing (roulette needs its termination probability)")
+        q = c.number(v["q"], g + "q")
+        if not 0.0 < q < 1.0:
+            c.fail(g + "q", f"must lie in (0, 1), got {q:g}")
+        cfg = replace(cfg, q=q)
+    else:
+        for k in ("depth", "q"):
+            if k in v:
+                c.fail(g + k, "does not apply to termination = 'throughput'")
+        if not 0.0 < cfg.max_survival < 1.0:
+            c.fail(g + "max_survival", f"must lie in (0, 1), got {cfg.max_survival:g}")
+    return cfg
+
+
+# --- whole config -------------------------------------------------------------
+
+_TOP_KEYS = {
+    "name",
+    "description",
+    "seed",
+    "samples",
+    "record_depth",
+    "alpha",
+    "scene",
+    "query",
+    "estimators",
+    "plot",
+}
+
+
+def loads(text: str, source: str = "<config>") -> ExperimentConfig:
+    """Parse and validate a config from TOML text."""
+    c = _Checker(source)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(source, "", f"invalid TOML: {err}") from None
+    c.keys(raw, _TOP_KEYS, "")
+    if "scene" not in raw:
+        c.fail("scene", "missing ([scene] table with a type)")
+    if "estimators" not in raw:
+        c.fail("estimators", "missing (at least one [[estimators]] table)")
+    name = c.string(raw.get("name", Path(source).stem), "name")
+    seed = c.integer(raw.get("seed", 0), "seed", 0)
+    if seed >= 2**32:
+        c.fail("seed", f"must be < 2**32, got {seed}")
+    samples = c.integer(raw.get("samples", 100_000), "samples", 1)
+    record_depth = c.integer(raw.get("record_depth", 8), "record_depth", 1)
+    if record_depth > 64:
+        c.fail("record_depth", f"must be <= 64, got {record_depth}")
+    alpha = c.number(raw.get("alpha", 1e-4), "alpha")
+    if not 0.0 < alpha < 1.0:
+        c.fail("alpha", f"must lie in (0, 1), got {alpha:g}")
+    query = QueryConfig()
+    if "query" in raw:
+        table = c.table(raw["query"], "query")
+        c.keys(table, {"origin", "direction"}, "query")
+        direction = c.vector(
+            table.get("direction", list(query.direction)), "query.direction"
+        )
+        if math.fsum(x * x for x in direction) <= 0.0:
+            c.fail("query.direction", "must not be the zero vector")
+        query = QueryConfig(
+            origin=c.vector(table.get("origin", list(query.origin)), "query.origin"),
+            direction=direction,
+        )
+    plot = "mean-ci"
+    if "plot" in raw:
+        table = c.table(raw["plot"], "plot")
+        c.keys(table, {"kind"}, "plot")
+        plot = c.string(table.get("kind", "mean-ci"), "plot.kind", PLOT_KINDS)
+    scenes = _scenes(c, raw["scene"])
+    for s in scenes:
+        o = [query.origin[i] - s.center[i] for i in range(3)]
+        if math.fsum(x * x for x in o) >= s.radius**2:
+            c.fail("query.origin", "must lie strictly inside the sphere")
+    return ExperimentConfig(
+        name=name,
+        description=c.string(raw.get("description", ""), "description"),
+        seed=seed,
+        samples=samples,
+        record_depth=record_depth,
+        alpha=alpha,
+        scenes=scenes,
+        estimators=_estimators(c, raw["estimators"]),
+        query=query,
+        plot=plot,
+        source=source,
+        raw=raw,
+    )
+
+
+def load(path: str | Path) -> ExperimentConfig:
+    """Read and validate a config file (ConfigError names the file on any problem)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(str(path), "", f"cannot read: {err}") from None
+    return loads(text, str(path))
+
+
+def to_toml(raw: dict) -> str:
+    """Write a parsed config back as TOML (the subset configs use)."""
+    lines: list[str] = []
+    tables = []
+    arrays = []
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            arrays.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in tables:
+        lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+    for k, entries in arrays:
+        for entry in entries:
+            lines += ["", f"[[{k}]]"]
+            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in entry.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        escaped = v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+        return f'"{escaped}"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")

@@ -1,0 +1,1 @@
+"""Input/output: result files, plots (and, with triangle scenes, EXR images)."""

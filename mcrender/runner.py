@@ -1,0 +1,237 @@
+"""Config -> scenes × estimator configurations -> results (rows of measured figures).
+
+For each scene of the config and each estimator configuration, the runner takes
+``samples`` samples with :func:`mcrender.stats.harness.run`, and reports the mean with
+its confidence interval, the variance with its standard error, the bias against the
+closed form with a t-test, the cost (rays and seconds per sample, compilation
+excluded), the efficiency 1/(variance × seconds per sample) and tail diagnostics.
+
+Scalar columns are the luminance Y of the RGB estimate (equal to every channel in a
+grey scene).  The bias tests of one experiment share the family-wise level ``alpha``:
+each row is tested at the Sidak level alpha_1 = 1 - (1 - alpha)^(1/rows).
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+
+import jax
+import numpy as np
+
+import mcrender
+from mcrender.config import ConfigError, ExperimentConfig
+from mcrender.estimators import path, registry
+from mcrender.scenes import SceneError, analytic
+from mcrender.stats import harness, moments, tests
+from mcrender.types import Ray
+
+__all__ = ["ExperimentResult", "run_experiment", "Y"]
+
+#: Index of the luminance channel in harness statistics.
+Y = 3
+
+
+@dataclass
+class ExperimentResult:
+    config: ExperimentConfig
+    rows: list[dict]
+    per_bounce: list[dict]
+    metadata: dict
+
+
+def _luminance(rgb) -> float:
+    rgb = np.asarray(rgb, np.float64)
+    return float(np.dot(harness.LUMINANCE, rgb))
+
+
+def _query(cfg: ExperimentConfig) -> Ray:
+    d = np.asarray(cfg.query.direction, np.float64)
+    d = d / np.linalg.norm(d)
+    return Ray(np.asarray(cfg.query.origin, np.float32), d.astype(np.float32))
+
+
+def total_samples(cfg: ExperimentConfig) -> int:
+    return cfg.samples * len(cfg.scenes) * len(cfg.estimators)
+
+
+def run_experiment(
+    cfg: ExperimentConfig, on_samples: Callable[[int], None] | None = None
+) -> ExperimentResult:
+    """Run every (scene, estimator configuration) of ``cfg``; no file is written."""
+    started = time.perf_counter()
+    ray = _query(cfg)
+    n_rows = len(cfg.scenes) * len(cfg.estimators)
+    alpha_row = float(tests.sidak(cfg.alpha, n_rows))
+    rows: list[dict] = []
+    per_bounce: list[dict] = []
+    for scene_cfg in cfg.scenes:
+        try:
+            scene = scene_cfg.build()
+        except SceneError as err:
+            raise ConfigError(cfg.source, "scene", str(err)) from None
+        in_cap = analytic.first_point_in_cap(scene, ray)
+        reference = _luminance(analytic.radiance(scene, in_cap))
+        ref_terms = analytic.terms(scene, cfg.record_depth, in_cap)
+        for est_cfg in cfg.estimators:
+            estimator = registry.build(est_cfg.estimator, **vars(est_cfg.options()))
+            params = path.PathParams(est_cfg.policy())
+            result = harness.run(
+                estimator,
+                scene,
+                ray,
+                params,
+                cfg.samples,
+                seed=cfg.seed,
+                record_depth=cfg.record_depth,
+                on_chunk=on_samples,
+            )
+            row, bounce = _row(
+                cfg,
+                scene_cfg,
+                scene,
+                est_cfg,
+                result,
+                reference,
+                ref_terms,
+                in_cap,
+                alpha_row,
+            )
+            rows.append(row)
+            per_bounce.append(bounce)
+    metadata = _metadata(cfg, time.perf_counter() - started, alpha_row)
+    return ExperimentResult(cfg, rows, per_bounce, metadata)
+
+
+def _select(m: moments.Moments, index) -> moments.Moments:
+    return moments.Moments(*(np.asarray(f)[index] for f in m))
+
+
+def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, alpha):
+    est = _select(result.estimate, (0, Y))
+    test = tests.mean_test(est, reference, alpha=alpha)
+    variance = float(moments.variance(est))
+    rays = float(result.rays.mean[0])
+    seconds = result.seconds / result.n
+    diag = tests.diagnose(est)
+    expected_bias = 0.0
+    expected = test
+    if est_cfg.termination == "fixed":
+        expected_bias = _luminance(
+            analytic.truncation_bias(scene, est_cfg.depth, in_cap)
+        )
+        expected = tests.mean_test(est, reference + expected_bias, alpha=alpha)
+    row = {
+        "scene": scene_cfg.type,
+        "albedo": scene_cfg.albedo[0]
+        if len(scene_cfg.albedo) == 1
+        else "/".join(f"{a:g}" for a in scene_cfg.albedo),
+        "area_fraction": scene_cfg.area_fraction,
+        "estimator": est_cfg.options().label,
+        "direction_sampling": est_cfg.direction_sampling,
+        "nee": est_cfg.nee,
+        "mis": est_cfg.mis,
+        "scoring": est_cfg.scoring,
+        "termination": est_cfg.termination,
+        "q": est_cfg.q if est_cfg.termination == "roulette" else None,
+        "depth": est_cfg.depth_column,
+        "max_survival": est_cfg.max_survival
+        if est_cfg.termination == "throughput"
+        else None,
+        "n": result.n,
+        "mean": float(est.mean),
+        "stderr": float(moments.stderr(est)),
+        "ci_low": float(test.ci_low),
+        "ci_high": float(test.ci_high),
+        "variance": variance,
+        "variance_stderr": float(moments.variance_stderr(est)),
+        "reference": reference,
+        "bias": float(est.mean) - reference,
+        "expected_bias": expected_bias,
+        "p_value": float(test.p_value),
+        "reject": bool(test.reject),
+        "p_value_expected": float(expected.p_value),
+        "verdict": _verdict(est_cfg, test, expected, diag),
+        "exact": bool(test.exact),
+        "rays_per_sample": rays,
+        "path_length": float(result.path_length.mean[0]),
+        "seconds_per_sample": seconds,
+        "efficiency": float(tests.efficiency(variance, seconds)),
+        "efficiency_rays": float(tests.efficiency(variance, rays)),
+        "kurtosis": _float(moments.excess_kurtosis(est)),
+        "max_share": _float(moments.max_share(est)),
+        "reliable": bool(diag.reliable),
+        "diagnostics": "; ".join(diag.reasons),
+        "label": f"{scene_cfg.label} {est_cfg.label}",
+    }
+    pb = _select(result.per_bounce, (0, slice(None), Y))
+    bounce = {
+        "label": row["label"],
+        "k": list(range(cfg.record_depth)),
+        "mean": np.asarray(pb.mean, float).tolist(),
+        "stderr": np.asarray(moments.stderr(pb), float).tolist(),
+        "variance": np.asarray(moments.variance(pb), float).tolist(),
+        "reference": [_luminance(r) for r in ref_terms],
+        "last_row_is_tail": True,
+    }
+    return row, bounce
+
+
+def _verdict(est_cfg, test, expected, diag) -> str:
+    """One phrase: what the bias test says, read against what theory predicts."""
+    exact = " (zero variance)" if test.exact else ""
+    if est_cfg.termination == "fixed":
+        if expected.reject:
+            return "BIAS NOT AS PREDICTED" + exact
+        seen = "biased as predicted" if test.reject else "bias too small to see"
+        return seen + exact
+    verdict = ("BIASED" if test.reject else "no bias detected") + exact
+    if not diag.reliable:
+        verdict += " (!)"
+    return verdict
+
+
+def _float(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _metadata(cfg: ExperimentConfig, wall: float, alpha_row: float) -> dict:
+    return {
+        "mcrender_version": mcrender.__version__,
+        "jax_version": jax.__version__,
+        "numpy_version": np.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "devices": [str(d) for d in jax.devices()],
+        "seed": cfg.seed,
+        "samples": cfg.samples,
+        "alpha": cfg.alpha,
+        "alpha_per_row": alpha_row,
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "wall_seconds": wall,
+        "config_source": cfg.source,
+        "git_commit": _git_commit(),
+    }
+
+
+def _git_commit() -> str | None:
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
