@@ -75,7 +75,186 @@ def _parser() -> argparse.ArgumentParser:
         "--seed", type=_seed, default=None, help="stream seed (overrides the config)"
     )
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
+    render = sub.add_parser(
+        "render",
+        help="render a triangle scene to an OpenEXR image (and a PNG preview)",
+        description="Render SCENE (a built-in name such as cornell-box, a scene file "
+        "or a folder) with the path estimator; writes an EXR with RGB, per-pixel "
+        "variance and standard error, and a tone-mapped PNG preview beside it.",
+    )
+    render.add_argument(
+        "scene", help="built-in scene name, OBJ/PLY/glTF file or folder"
+    )
+    render.add_argument(
+        "--spp", type=_positive_int, required=True, help="samples per pixel"
+    )
+    render.add_argument(
+        "--output",
+        "-o",
+        type=Path,
+        default=Path("image.exr"),
+        help="output EXR file (default: image.exr)",
+    )
+    render.add_argument("--seed", type=_seed, default=0)
+    render.add_argument("--width", type=_positive_int, default=None)
+    render.add_argument("--height", type=_positive_int, default=None)
+    render.add_argument(
+        "--direction-sampling", choices=("cosine", "uniform"), default="cosine"
+    )
+    render.add_argument(
+        "--nee",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="next-event estimation (default: on)",
+    )
+    render.add_argument("--mis", choices=("none", "balance", "power"), default="none")
+    render.add_argument(
+        "--light-selection", choices=("power", "uniform", "area"), default="power"
+    )
+    render.add_argument(
+        "--scoring", choices=("collision", "terminal"), default="collision"
+    )
+    render.add_argument(
+        "--termination",
+        choices=("fixed", "roulette", "throughput"),
+        default="throughput",
+    )
+    render.add_argument(
+        "--depth",
+        type=_nonnegative_int,
+        default=None,
+        help="N of fixed-depth truncation",
+    )
+    render.add_argument(
+        "--q",
+        type=float,
+        default=None,
+        help="termination probability of constant roulette",
+    )
+    render.add_argument(
+        "--start-depth",
+        type=_nonnegative_int,
+        default=5,
+        help="deterministic bounces before roulette (default 5)",
+    )
+    render.add_argument("--max-survival", type=float, default=0.95)
+    render.add_argument(
+        "--exposure", type=float, default=0.0, help="preview exposure in stops"
+    )
+    render.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     return parser
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _render_policy(args):
+    from mcrender import termination as t
+
+    if args.termination == "fixed":
+        if args.depth is None:
+            raise _BadInput("--termination fixed needs --depth N")
+        return t.FixedDepth(args.depth)
+    if args.termination == "roulette":
+        if args.q is None or not 0.0 < args.q < 1.0:
+            raise _BadInput("--termination roulette needs --q in (0, 1)")
+        return t.RussianRoulette(args.q, args.start_depth)
+    if not 0.0 < args.max_survival < 1.0:
+        raise _BadInput(f"--max-survival must lie in (0, 1), got {args.max_survival:g}")
+    return t.ThroughputRoulette(args.start_depth, args.max_survival)
+
+
+def _render(args) -> int:
+    from mcrender import __version__, termination
+    from mcrender.estimators import path
+    from mcrender.io import exr, images
+    from mcrender.render import render
+    from mcrender.scenes import mesh
+
+    out = args.output
+    if out.suffix.lower() != ".exr":
+        raise _BadInput(f"--output must be an .exr file, got {str(out)!r}")
+    if args.mis != "none" and not args.nee:
+        raise _BadInput("--mis needs --nee")
+    policy = _render_policy(args)
+    loaded = mesh.load(args.scene)
+    cam = loaded.camera
+    if cam is None:
+        raise _BadInput(f"{args.scene}: the scene has no camera (camera.json)")
+    if args.width or args.height:
+        cam = cam.with_resolution(args.width or cam.width, args.height or cam.height)
+    if args.nee and not bool(loaded.scene.light_pmf.sum() > 0):
+        raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
+    options = path.PathOptions(
+        direction_sampling=args.direction_sampling, nee=args.nee, mis=args.mis,
+        scoring=args.scoring, light_selection=args.light_selection,
+    )  # fmt: skip
+    estimator = path.build(options)
+    params = path.PathParams(policy)
+
+    from tqdm import tqdm
+
+    total = cam.width * cam.height * args.spp
+    with tqdm(
+        total=total,
+        unit="path",
+        unit_scale=True,
+        disable=args.quiet or None,
+        desc="render",
+        file=sys.stderr,
+        leave=False,
+    ) as bar:
+        image = render(
+            estimator,
+            loaded.scene,
+            cam,
+            params,
+            args.spp,
+            seed=args.seed,
+            on_chunk=bar.update,
+        )
+    attributes = {
+        "mcrender_version": __version__,
+        "scene": str(args.scene),
+        "spp": int(args.spp),
+        "seed": int(args.seed),
+        "estimator": options.label,
+        "light_selection": args.light_selection,
+        "termination": termination.describe(policy),
+        "seconds": float(image.seconds),
+        "rays_per_sample": float(image.rays_per_sample),
+    }
+    exr.write_exr(
+        out,
+        image.rgb,
+        variance=image.variance,
+        stderr=image.stderr,
+        attributes=attributes,
+    )
+    preview = out.with_suffix(".png")
+    images.write_png_preview(preview, image.rgb, exposure=args.exposure)
+    mean = image.rgb.reshape(-1, 3).mean(axis=0)
+    print(
+        f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {options.label}, "
+        f"{termination.describe(policy)}"
+    )
+    print(
+        f"  {image.seconds:.2f} s (+{image.compile_seconds:.1f} s compile), "
+        f"{image.paths_per_second / 1e6:.3f} M paths/s, "
+        f"{image.rays_per_second / 1e6:.3f} M rays/s, "
+        f"{image.rays_per_sample:.2f} rays/path"
+    )
+    print(f"  image mean RGB = ({mean[0]:.4f}, {mean[1]:.4f}, {mean[2]:.4f})")
+    print(f"wrote {out} and {preview}")
+    return 0
 
 
 def embedded_configs() -> list[str]:
@@ -184,6 +363,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _run(args)
+        if args.command == "render":
+            return _render(args)
+    except _BadInput as err:
+        print(f"mcrender: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except (ConfigError, SceneError) as err:
         print(f"mcrender: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

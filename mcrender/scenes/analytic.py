@@ -279,3 +279,220 @@ def truncation_bias(
     if max_depth < 0:
         raise ValueError(f"N must be >= 0, got {max_depth}")
     return -tail(scene, max_depth + 1, in_cap)
+
+
+def polygon_irradiance(point, normal, vertices, radiance=1.0) -> np.ndarray:
+    """Irradiance at ``point`` (surface normal ``normal``) from a uniform polygon light.
+
+    Lambert's formula (1760): with r_i = v_i - p, the vector irradiance of a polygon of
+    constant radiance L is Φ = (L/2) Σ_i θ_i u_i, θ_i the angle between r_i and
+    r_{i+1}, u_i = (r_i × r_{i+1}) / |r_i × r_{i+1}|; then E = |n · Φ| when the whole
+    polygon lies above the receiver's tangent plane (no clipping is done here).  The
+    radiance a Lambertian receiver of albedo ρ reflects is ρ E / π, which is exactly
+    the single-bounce term L_1 of a diffuse point under an unoccluded polygon light.
+
+    Args:
+        point, normal: receiver position and unit normal, [3].
+        vertices: [V, 3] polygon corners in order (either winding).
+        radiance: emitted radiance (a number or RGB).
+
+    Returns:
+        E (same shape as ``radiance``), float64.
+
+    References:
+        J. Arvo. Applications of Irradiance Tensors to the Simulation of Non-Lambertian
+        Phenomena. SIGGRAPH 1995, §2 (Lambert's formula).
+    """
+    p = np.asarray(point, np.float64)
+    n = np.asarray(normal, np.float64)
+    v = np.asarray(vertices, np.float64) - p
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 3:
+        raise ValueError("vertices must have shape [V >= 3, 3]")
+    total = np.zeros(3)
+    for i in range(v.shape[0]):
+        a, b = v[i], v[(i + 1) % v.shape[0]]
+        cross = np.cross(a, b)
+        norm = np.linalg.norm(cross)
+        if norm == 0.0:
+            continue
+        theta = math.atan2(norm, float(a @ b))
+        total += theta * cross / norm
+    return np.abs(0.5 * float(n @ total)) * np.asarray(radiance, np.float64)
+
+
+# --- exact moments of the path estimator on the spheres (variance-vs-q theory) ---
+
+
+class EstimatorMoments(NamedTuple):
+    """Closed-form moments of one sample of the path estimator (luminance units)."""
+
+    mean: float
+    second_moment: float  # inf where the variance is infinite
+    variance: float  # inf where infinite
+    rays_per_sample: float  # query ray + extension rays (+ shadow rays with NEE)
+    path_length: float  # expected number of bounces
+    finite_variance: bool
+
+
+def survival_sequence(
+    termination_kind: str,
+    albedo: float,
+    q: float = 0.0,
+    start_depth: int = 0,
+    depth: int | None = None,
+    max_survival: float = 0.95,
+    length: int = 512,
+) -> np.ndarray:
+    """Survival probabilities p_0 … p_{length-1} of a policy in the sphere scenes.
+
+    With cosine sampling the throughput of a walk is deterministic (ρ per bounce, times
+    the roulette weights), so throughput-driven roulette also has a deterministic
+    sequence: p_k = min(ρ β_k, max_survival) and β_{k+1} = ρ β_k / p_k.
+    """
+    p = np.ones(length)
+    if termination_kind == "fixed":
+        p[depth:] = 0.0
+    elif termination_kind == "roulette":
+        p[start_depth:] = 1.0 - q
+    elif termination_kind == "throughput":
+        beta = 1.0
+        for k in range(length):
+            candidate = beta * albedo
+            p[k] = 1.0 if k < start_depth else min(candidate, max_survival)
+            beta = candidate / p[k] if p[k] > 0 else 0.0
+    else:
+        raise ValueError(f"unknown termination kind {termination_kind!r}")
+    return p
+
+
+def estimator_moments(
+    scene: SphereScene,
+    survival: np.ndarray,
+    direction_sampling: str = "cosine",
+    nee: bool = False,
+    scoring: str = "collision",
+    in_cap: bool = True,
+) -> EstimatorMoments:
+    """Exact mean, second moment, variance and cost of the path estimator.
+
+    Valid for the sphere scenes with MIS off, when the walk's future does not depend on
+    where it is: in the furnace for both direction samplers; on the cap sphere with
+    cosine sampling (each next vertex is then uniform by area, so the emission met is
+    L_e·Bernoulli(a), independent of the past) or with NEE (the NEE estimate
+    ρ a L_e is then the same at every point, and emission met by BSDF rays is not
+    scored).  The per-bounce weight m = f_r cos / pdf has E[m] = ρ and
+    E[m²] = κ ρ², κ = 1 (cosine) or 4/3 (uniform: m = 2ρ cos θ, cos θ ~ U(0, 1)).
+
+    The moments follow from a backward recursion over the depth k with the survival
+    probabilities p_k of ``survival`` (constant beyond its end):
+
+    * collision, no NEE:  V_k = e_k + D_k m_k V_{k+1}
+    * collision, NEE:     U_k = D_k (ν + m_k U_{k+1})
+    * terminal:           the term of vertex k is kept when the walk stops there
+      (divided by 1 - p_k) or when the decision is certain,
+
+    with D_k = 1[survive]/p_k, so E[D] = 1 and E[D²] = 1/p_k; in the stationary tail
+    (constant p) the second moment solves M2 = c + κρ²/p M2: it is finite iff
+    κ ρ² < p — for the furnace with cosine sampling, the DESIGN's s > ρ².
+
+    Returns:
+        :class:`EstimatorMoments` (luminance of the RGB scene values).
+
+    Raises:
+        ValueError: for a case outside the validity domain above.
+    """
+    rho = float(np.dot(_LUM, np.asarray(scene.albedo, np.float64)))
+    le = float(np.dot(_LUM, np.asarray(scene.emission, np.float64)))
+    a = area_fraction(scene)
+    if direction_sampling not in ("cosine", "uniform"):
+        raise ValueError(f"unknown direction sampling {direction_sampling!r}")
+    if direction_sampling == "uniform" and not nee and a < 1.0:
+        raise ValueError(
+            "no closed form for the cap sphere with uniform sampling and no NEE "
+            "(the next vertex is not uniform by area)"
+        )
+    kappa = 1.0 if direction_sampling == "cosine" else 4.0 / 3.0
+    p = np.asarray(survival, np.float64)
+    if p.ndim != 1 or p.size < 1 or np.any((p < 0) | (p > 1)):
+        raise ValueError("survival must be a 1-D array of probabilities")
+    e_mean, e_sq = a * le, a * le * le  # emission met at a vertex k >= 1
+    e0 = le if in_cap else 0.0
+    nu = rho * a * le  # the NEE estimate, the same everywhere
+    m1, m2 = rho, kappa * rho * rho
+
+    def keep_moments(pk):
+        # (E[keep], E[keep^2], E[keep * D]) of the terminal rule at one decision.
+        if pk >= 1.0 or pk <= 0.0:
+            return 1.0, 1.0, 1.0 if pk >= 1.0 else 0.0
+        return 1.0, 1.0 / (1.0 - pk), 0.0
+
+    def step(pk, nxt1, nxt2, first: bool):
+        """Moments at vertex k from those at k+1 (units: see the docstring)."""
+        alive = pk > 0.0
+        d2 = 1.0 / pk if alive else 0.0
+        ea, eb = (e0, e0 * e0) if first else (e_mean, e_sq)
+        if scoring == "collision" and not nee:
+            r1 = ea + (m1 * nxt1 if alive else 0.0)
+            r2 = eb + (2 * ea * m1 * nxt1 + m2 * d2 * nxt2 if alive else 0.0)
+        elif scoring == "collision":
+            r1 = (nu + m1 * nxt1) if alive else 0.0
+            r2 = d2 * (nu * nu + 2 * nu * m1 * nxt1 + m2 * nxt2) if alive else 0.0
+        elif not nee:
+            k1, k2, kd = keep_moments(pk)
+            r1 = ea + (m1 * nxt1 if alive else 0.0)
+            r2 = eb * k2 + (2 * ea * kd * m1 * nxt1 + m2 * d2 * nxt2 if alive else 0.0)
+        else:
+            # Z_k = P keep_k + m_{k-1} D_k Z_{k+1}: pending term P = ν (k >= 1),
+            # m_{k-1} the weight of the bounce that reached vertex k.
+            k1, k2, kd = keep_moments(pk)
+            pa, pb = (e0, e0 * e0) if first else (nu, nu * nu)
+            # vertex 0 was reached by the query ray, not by a sampled bounce: no m
+            g1, g2 = (1.0, 1.0) if first else (m1, m2)
+            r1 = pa + (g1 * nxt1 if alive else 0.0)
+            r2 = pb * k2 + (2 * pa * kd * g1 * nxt1 + g2 * d2 * nxt2 if alive else 0.0)
+        return r1, r2
+
+    # --- stationary tail: constant p beyond the end of the sequence ----------------
+    pt = p[-1]
+    if pt <= 0.0:
+        tail1, tail2 = 0.0, 0.0
+        if scoring == "terminal" and nee:
+            tail1, tail2 = nu, nu * nu
+        elif not nee:
+            tail1, tail2 = e_mean, e_sq
+        finite = True
+    else:
+        growth = m2 / pt
+        finite = growth < 1.0
+        # solve M1 = c1 + m1 M1, M2 = c2 + b M1 + growth M2 with step()'s coefficients
+        c1, _ = step(pt, 0.0, 0.0, False)
+        tail1 = c1 / (1.0 - m1)
+        c2_only = step(pt, tail1, 0.0, False)[1]
+        tail2 = c2_only / (1.0 - growth) if finite else math.inf
+    nxt1, nxt2 = tail1, tail2
+    for k in range(p.size - 1, -1, -1):
+        nxt1, nxt2 = step(p[k], nxt1, nxt2, k == 0)
+    mean = nxt1 + (e0 if (scoring == "collision" and nee) else 0.0)
+    second = nxt2
+    if scoring == "collision" and nee:
+        # X = e0 + U_0 with e0 deterministic: E[X^2] = e0^2 + 2 e0 E[U] + E[U^2]
+        second = e0 * e0 + 2 * e0 * nxt1 + nxt2
+    variance = second - mean * mean if math.isfinite(second) else math.inf
+    survive_all = np.cumprod(p)
+    tail_p = p[-1]
+    extra = survive_all[-1] * tail_p / (1.0 - tail_p) if 0.0 < tail_p < 1.0 else 0.0
+    if tail_p >= 1.0:
+        raise ValueError("the walk never ends: the survival sequence must end below 1")
+    bounces = float(survive_all.sum() + extra)
+    rays = 1.0 + bounces * (2.0 if nee else 1.0)
+    return EstimatorMoments(
+        mean=mean,
+        second_moment=second,
+        variance=max(variance, 0.0),
+        rays_per_sample=rays,
+        path_length=bounces,
+        finite_variance=bool(finite),
+    )
+
+
+_LUM = np.array([0.2126, 0.7152, 0.0722])

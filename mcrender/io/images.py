@@ -1,0 +1,116 @@
+"""Display-referred previews of linear renders: exposure, clamp, sRGB, 8-bit PNG.
+
+Previews are for looking at, never for analysis (use :mod:`mcrender.io.exr`).  The
+tone mapping is deliberately the simplest one that hides nothing: scale by
+``2**exposure``, **clamp** to [0, 1] (no Reinhard or filmic curve, so a value that
+reads as white is >= 1 after exposure and mid-grey means what it says), apply the
+exact piecewise sRGB transfer function (IEC 61966-2-1), round to 8 bits.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import matplotlib.image
+import numpy as np
+
+from mcrender.io.exr import atomic_file
+
+__all__ = ["preview_srgb8", "srgb_encode", "write_png_preview"]
+
+# IEC 61966-2-1 sRGB opto-electronic transfer function.
+_SRGB_THRESHOLD = 0.0031308
+_SRGB_SLOPE = 12.92
+_SRGB_SCALE = 1.055
+_SRGB_OFFSET = 0.055
+_SRGB_GAMMA = 2.4
+
+
+def srgb_encode(linear: Any) -> np.ndarray:
+    """Encode linear values with the sRGB transfer function (IEC 61966-2-1).
+
+    ``12.92 * v`` for ``v <= 0.0031308``, else ``1.055 * v**(1/2.4) - 0.055``.
+    No clamping: values above 1 follow the power segment and negative values the
+    linear one, so the function is defined (and monotonic) on all reals.
+
+    Args:
+        linear: array-like of linear values, nominally in [0, 1].
+
+    Returns:
+        The encoded values, same shape; float32 input stays float32, any other
+        input gives float64.
+    """
+    values = np.asarray(linear)
+    if values.dtype != np.float32:
+        values = values.astype(np.float64)
+    # Clip inside the power so the unused branch never sees negatives (no warnings).
+    power = _SRGB_SCALE * np.maximum(values, _SRGB_THRESHOLD) ** (1 / _SRGB_GAMMA)
+    encoded = np.where(
+        values <= _SRGB_THRESHOLD, _SRGB_SLOPE * values, power - _SRGB_OFFSET
+    )
+    return encoded.astype(values.dtype, copy=False)
+
+
+def preview_srgb8(rgb: Any, exposure: float = 0.0) -> np.ndarray:
+    """Tone-map a linear image to 8-bit sRGB: ``2**exposure`` scale, clamp, OETF.
+
+    Args:
+        rgb: ``[H, W, 3]`` finite linear image.
+        exposure: exposure adjustment in stops (EV): values are multiplied by
+            ``2**exposure`` before clamping.
+
+    Returns:
+        ``[H, W, 3]`` uint8 sRGB-encoded image.
+
+    Raises:
+        ValueError: wrong shape, non-numeric dtype, non-finite pixels or exposure.
+    """
+    image = np.asarray(rgb)
+    if image.ndim != 3 or image.shape[-1] != 3 or 0 in image.shape:
+        raise ValueError(
+            f"rgb must have shape [H, W, 3] with H, W >= 1, got {image.shape}"
+        )
+    if image.dtype.kind not in "biuf":
+        raise ValueError(f"rgb must be a real numeric array, got dtype {image.dtype}")
+    if not math.isfinite(exposure):
+        raise ValueError(f"exposure must be finite, got {exposure}")
+    image = image.astype(np.float64)
+    bad = ~np.isfinite(image)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"rgb has {int(bad.sum())} non-finite value(s), first at index {first}"
+        )
+    display = np.clip(image * 2.0**exposure, 0.0, 1.0)
+    return np.rint(srgb_encode(display) * 255.0).astype(np.uint8)
+
+
+def write_png_preview(path: str | os.PathLike, rgb: Any, exposure: float = 0.0) -> None:
+    """Write an 8-bit sRGB PNG preview of a linear image, atomically.
+
+    The image is tone-mapped by :func:`preview_srgb8` (``2**exposure`` scale,
+    clamp to [0, 1], sRGB OETF, 8 bits) and written with
+    :func:`matplotlib.image.imsave`, which always stores RGBA: the PNG has an
+    opaque alpha channel, so ``matplotlib.pyplot.imread`` returns ``[H, W, 4]``.
+    The file appears only once complete (temporary file plus :func:`os.replace`).
+
+    Args:
+        path: destination ``.png`` file; its folder must exist.
+        rgb: ``[H, W, 3]`` finite linear image.
+        exposure: exposure adjustment in stops (EV).
+
+    Raises:
+        ValueError: as :func:`preview_srgb8`.
+        FileNotFoundError: the destination folder does not exist.
+    """
+    pixels = preview_srgb8(rgb, exposure)
+    metadata = {
+        "Description": (
+            f"mcrender preview: exposure {exposure:+g} EV, clamp to [0, 1], "
+            "sRGB OETF, 8-bit"
+        )
+    }
+    with atomic_file(path) as stream:
+        matplotlib.image.imsave(stream, pixels, format="png", metadata=metadata)

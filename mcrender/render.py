@@ -1,0 +1,74 @@
+"""Render an image: each pixel a query of the harness, box-filtered, with variance."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from mcrender.estimators.camera import through_camera
+from mcrender.stats import harness, moments
+from mcrender.types import Estimator, Ray
+
+__all__ = ["Image", "render"]
+
+
+class Image(NamedTuple):
+    """A rendered image and its per-pixel statistics (float64, [H, W, 3])."""
+
+    rgb: np.ndarray  # mean radiance over the pixel
+    variance: np.ndarray  # per-sample variance of the pixel estimator
+    stderr: np.ndarray  # standard error of ``rgb``
+    spp: int
+    seconds: float  # compilation excluded
+    compile_seconds: float
+    rays_per_sample: float
+    path_length: float
+    result: harness.RunResult
+
+    @property
+    def paths_per_second(self) -> float:
+        return self.rgb.shape[0] * self.rgb.shape[1] * self.spp / self.seconds
+
+    @property
+    def rays_per_second(self) -> float:
+        return self.paths_per_second * self.rays_per_sample
+
+
+def render(
+    estimator: Estimator,
+    scene,
+    cam,
+    params,
+    spp: int,
+    seed: int = 0,
+    on_chunk: Callable[[int], None] | None = None,
+    chunk: int = harness.DEFAULT_CHUNK,
+    lanes: int = harness.DEFAULT_LANES,
+) -> Image:
+    """Render ``spp`` samples per pixel of camera ``cam`` (a :class:`Camera`)."""
+    width, height = cam.width, cam.height
+    queries = Ray(
+        np.zeros((width * height, 3), np.float32),
+        np.zeros((width * height, 3), np.float32),
+    )
+    result = harness.run(
+        through_camera(estimator, cam), scene, queries, params, spp, seed=seed,
+        record_depth=1, chunk=chunk, lanes=lanes, on_chunk=on_chunk,
+    )  # fmt: skip
+    rgb_m = moments.Moments(*(np.asarray(f)[:, :3] for f in result.estimate))
+    shape = (height, width, 3)
+    rays = moments.reduce(result.rays, axis=0)
+    length = moments.reduce(result.path_length, axis=0)
+    return Image(
+        rgb=np.asarray(rgb_m.mean).reshape(shape),
+        variance=np.asarray(moments.variance(rgb_m)).reshape(shape),
+        stderr=np.asarray(moments.stderr(rgb_m)).reshape(shape),
+        spp=int(spp),
+        seconds=result.seconds,
+        compile_seconds=result.compile_seconds,
+        rays_per_sample=float(rays.mean),
+        path_length=float(length.mean),
+        result=result,
+    )
