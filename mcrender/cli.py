@@ -331,13 +331,21 @@ def _run(args) -> int:
             "metadata": result.metadata,
             "results": result.rows,
             "per_bounce": result.per_bounce,
+            "theory_curves": result.theory_curves,
         })  # fmt: skip
         results.write_csv(tmp / "results.csv", result.rows)
-        plot_name = None
+        title = cfg.description or cfg.name
+        plotted = []
         if cfg.plot == "mean-ci":
-            plot_name = "mean_ci.png"
-            plots.mean_ci(
-                result.rows, tmp / plot_name, title=cfg.description or cfg.name
+            plots.mean_ci(result.rows, tmp / "mean_ci.png", title=title)
+            plotted = [tmp / "mean_ci.png"]
+        elif cfg.plot == "variance-vs-q":
+            plotted = plots.variance_vs_q(
+                result.rows, result.theory_curves, tmp / "variance_vs_q", title=title
+            )
+        elif cfg.plot == "bias-vs-depth":
+            plotted = plots.bias_vs_depth(
+                result.rows, tmp / "bias_vs_depth", title=title
             )
     print(f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name)
     print(_format_table(result.rows))
@@ -348,9 +356,7 @@ def _run(args) -> int:
         f"{result.metadata['alpha_per_row']:.3g}); '(!)' marks a variance estimate "
         "flagged unreliable (heavy tail)."
     )
-    written = ["config.toml", "results.json", "results.csv"] + (
-        [plot_name] if plot_name else []
-    )
+    written = ["config.toml", "results.json", "results.csv"] + [p.name for p in plotted]
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0
 

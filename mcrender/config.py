@@ -38,7 +38,7 @@ Layout of a config::
     max_survival = 0.95          # throughput
 
     [plot]
-    kind = "mean-ci"             # "mean-ci" | "none"
+    kind = "mean-ci"             # "mean-ci", "variance-vs-q", "bias-vs-depth", "none"
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ __all__ = [
 
 SCENE_TYPES = ("furnace", "cap")
 TERMINATIONS = ("fixed", "roulette", "throughput")
-PLOT_KINDS = ("mean-ci", "none")
+PLOT_KINDS = ("mean-ci", "variance-vs-q", "bias-vs-depth", "none")
 
 
 class ConfigError(ValueError):
@@ -262,34 +262,46 @@ _SCENE_KEYS = {"type", "radius", "albedo", "emission", "area_fraction", "center"
 
 
 def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
-    table = c.table(raw, "scene")
-    c.keys(table, _SCENE_KEYS, "scene")
+    """``[scene]`` (one table) or ``[[scene]]`` (several); albedo lists sweep."""
+    if isinstance(raw, list):
+        if not raw:
+            c.fail("scene", "must not be an empty list")
+        out: list[SceneConfig] = []
+        for i, table in enumerate(raw):
+            out += _scene_table(c, table, f"scene[{i}]")
+        return tuple(out)
+    return tuple(_scene_table(c, raw, "scene"))
+
+
+def _scene_table(c: _Checker, raw, key: str) -> list[SceneConfig]:
+    table = c.table(raw, key)
+    c.keys(table, _SCENE_KEYS, key)
     if "type" not in table:
-        c.fail("scene.type", f"missing (one of {', '.join(SCENE_TYPES)})")
-    kind = c.string(table["type"], "scene.type", SCENE_TYPES)
-    radius = c.number(table.get("radius", 1.0), "scene.radius")
+        c.fail(f"{key}.type", f"missing (one of {', '.join(SCENE_TYPES)})")
+    kind = c.string(table["type"], f"{key}.type", SCENE_TYPES)
+    radius = c.number(table.get("radius", 1.0), f"{key}.radius")
     if radius <= 0:
-        c.fail("scene.radius", f"must be > 0, got {radius:g}")
+        c.fail(f"{key}.radius", f"must be > 0, got {radius:g}")
     if kind == "furnace":
         if "area_fraction" in table:
-            c.fail("scene.area_fraction", "only a 'cap' scene has an emitting cap")
+            c.fail(f"{key}.area_fraction", "only a 'cap' scene has an emitting cap")
         fraction = 1.0
     else:
-        fraction = c.number(table.get("area_fraction", 0.25), "scene.area_fraction")
+        fraction = c.number(table.get("area_fraction", 0.25), f"{key}.area_fraction")
         if not 0.0 < fraction <= 1.0:
-            c.fail("scene.area_fraction", f"must lie in (0, 1], got {fraction:g}")
-    center = c.vector(table.get("center", [0.0, 0.0, 0.0]), "scene.center")
-    emission = _colour(c, table.get("emission", 1.0), "scene.emission", sweep=False)[0]
-    for e in emission:
+            c.fail(f"{key}.area_fraction", f"must lie in (0, 1], got {fraction:g}")
+    center = c.vector(table.get("center", [0.0, 0.0, 0.0]), f"{key}.center")
+    emission = _colour(c, table.get("emission", 1.0), f"{key}.emission", sweep=False)
+    for e in emission[0]:
         if e < 0:
-            c.fail("scene.emission", f"must be >= 0, got {e:g}")
+            c.fail(f"{key}.emission", f"must be >= 0, got {e:g}")
     scenes = []
-    for albedo in _colour(c, table.get("albedo", 0.8), "scene.albedo", sweep=True):
+    for albedo in _colour(c, table.get("albedo", 0.8), f"{key}.albedo", sweep=True):
         for a in albedo:
             if not 0.0 <= a < 1.0:
-                c.fail("scene.albedo", f"must lie in [0, 1), got {a:g}")
-        scenes.append(SceneConfig(kind, radius, albedo, emission, fraction, center))
-    return tuple(scenes)
+                c.fail(f"{key}.albedo", f"must lie in [0, 1), got {a:g}")
+        scenes.append(SceneConfig(kind, radius, albedo, emission[0], fraction, center))
+    return scenes
 
 
 def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]]:

@@ -17,7 +17,7 @@ import math
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 
 import jax
@@ -42,6 +42,16 @@ class ExperimentResult:
     rows: list[dict]
     per_bounce: list[dict]
     metadata: dict
+    #: closed-form curves against q, per scene and roulette variant (analytic scenes)
+    theory_curves: list[dict] = field(default_factory=list)
+
+
+#: q grid of the theory curves: fine near both ends, where the behaviour changes.
+THEORY_Q = np.unique(np.concatenate([
+    np.geomspace(1e-3, 0.1, 60),
+    np.linspace(0.1, 0.9, 161),
+    1.0 - np.geomspace(1e-3, 0.1, 60),
+]))  # fmt: skip
 
 
 def _luminance(rgb) -> float:
@@ -104,7 +114,37 @@ def run_experiment(
             rows.append(row)
             per_bounce.append(bounce)
     metadata = _metadata(cfg, time.perf_counter() - started, alpha_row)
-    return ExperimentResult(cfg, rows, per_bounce, metadata)
+    curves = _theory_curves(cfg, ray) if cfg.plot == "variance-vs-q" else []
+    return ExperimentResult(cfg, rows, per_bounce, metadata, curves)
+
+
+def _theory_curves(cfg: ExperimentConfig, ray) -> list[dict]:
+    """Variance, cost and efficiency against q from the closed forms, on a fine grid."""
+    curves = []
+    for scene_cfg in cfg.scenes:
+        scene = scene_cfg.build()
+        in_cap = analytic.first_point_in_cap(scene, ray)
+        seen = set()
+        for est_cfg in cfg.estimators:
+            variant = _variant(est_cfg)
+            if est_cfg.termination != "roulette" or variant in seen:
+                continue
+            seen.add(variant)
+            points = [
+                _theory(scene, replace(est_cfg, q=float(q)), in_cap) for q in THEORY_Q
+            ]
+            if points[0]["variance_theory"] is None:
+                continue
+            curves.append({
+                "scene": scene_cfg.label,
+                "variant": variant,
+                "q": THEORY_Q.tolist(),
+                "variance": [p["variance_theory"] for p in points],
+                "rays": [p["rays_theory"] for p in points],
+                "efficiency_rays": [p["efficiency_rays_theory"] for p in points],
+                "finite": [p["finite_variance_theory"] for p in points],
+            })  # fmt: skip
+    return curves
 
 
 def _select(m: moments.Moments, index) -> moments.Moments:
@@ -167,7 +207,10 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         "reliable": bool(diag.reliable),
         "diagnostics": "; ".join(diag.reasons),
         "label": f"{scene_cfg.label} {est_cfg.label}",
+        "scene_label": scene_cfg.label,
+        "variant": _variant(est_cfg),
     }
+    row.update(_theory(scene, est_cfg, in_cap))
     pb = _select(result.per_bounce, (0, slice(None), Y))
     bounce = {
         "label": row["label"],
@@ -179,6 +222,47 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         "last_row_is_tail": True,
     }
     return row, bounce
+
+
+def _variant(est_cfg) -> str:
+    """The estimator configuration without its swept number (q or N): a plot series."""
+    label = est_cfg.options().label
+    if est_cfg.termination == "fixed":
+        return f"{label} fixed depth"
+    if est_cfg.termination == "roulette":
+        return f"{label} roulette N0={est_cfg.start_depth}"
+    return f"{label} throughput-rr N0={est_cfg.start_depth}"
+
+
+def _theory(scene, est_cfg, in_cap) -> dict:
+    """Closed-form variance and cost, where the sphere theory applies (else None)."""
+    keys = ("variance_theory", "rays_theory", "path_length_theory",
+            "finite_variance_theory", "efficiency_rays_theory")  # fmt: skip
+    empty = dict.fromkeys(keys)
+    if est_cfg.mis != "none" or not isinstance(scene, analytic.SphereScene):
+        return empty
+    if est_cfg.termination == "throughput" and est_cfg.direction_sampling != "cosine":
+        return empty
+    rho = float(np.dot(harness.LUMINANCE, np.asarray(scene.albedo, np.float64)))
+    survival = analytic.survival_sequence(
+        est_cfg.termination, rho, q=est_cfg.q or 0.0, start_depth=est_cfg.start_depth,
+        depth=est_cfg.depth, max_survival=est_cfg.max_survival,
+    )  # fmt: skip
+    try:
+        th = analytic.estimator_moments(
+            scene, survival, est_cfg.direction_sampling, est_cfg.nee, est_cfg.scoring,
+            in_cap,
+        )  # fmt: skip
+    except ValueError:
+        return empty
+    variance = th.variance if th.finite_variance else math.inf
+    return {
+        "variance_theory": variance,
+        "rays_theory": th.rays_per_sample,
+        "path_length_theory": th.path_length,
+        "finite_variance_theory": th.finite_variance,
+        "efficiency_rays_theory": float(tests.efficiency(variance, th.rays_per_sample)),
+    }
 
 
 def _verdict(est_cfg, test, expected, diag) -> str:

@@ -75,3 +75,246 @@ def _short(row: dict) -> str:
     else:
         policy = f"throughput rr, N0={row['depth']}"
     return f"{row['estimator']}  {policy}"
+
+
+def _numbers(values) -> np.ndarray:
+    """Floats for plotting; None (JSON's null for NaN or inf) and inf become NaN."""
+    out = np.array([np.nan if v is None else float(v) for v in values])
+    return np.where(np.isfinite(out), out, np.nan)
+
+
+def _save(fig, stem: Path) -> list[Path]:
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
+    fig.savefig(paths[0], dpi=110)
+    fig.savefig(paths[1])
+    plt.close(fig)
+    return paths
+
+
+def variance_vs_q(
+    rows: list[dict], curves: list[dict], stem: str | Path, title: str = ""
+) -> list[Path]:
+    """Variance, cost and efficiency against the roulette termination probability q.
+
+    One row of three panels per scene.  Points: measured (error bars: ±2 standard
+    errors of the variance; hollow where the tail diagnostics flag the variance
+    estimate as unreliable).  Lines: closed forms.  Grey band: q where the closed form
+    says the variance is infinite — there a sample variance estimates nothing.
+    Stars: maximum efficiency (filled: closed form, with its q*; hollow: measured).
+    """
+    stem = Path(stem)
+    roulette = [r for r in rows if r["termination"] == "roulette"]
+    scenes = list(dict.fromkeys(r["scene_label"] for r in roulette))
+    fig, grid = plt.subplots(
+        len(scenes),
+        3,
+        figsize=(15.0, 4.3 * len(scenes)),
+        layout="constrained",
+        squeeze=False,
+    )
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    variants = list(dict.fromkeys(r["variant"] for r in roulette))
+    for axes, scene in zip(grid, scenes, strict=True):
+        infinite_from = None
+        floor = np.inf
+        for i, variant in enumerate(variants):
+            colour = colours[i % len(colours)]
+            series = sorted(
+                (
+                    r
+                    for r in roulette
+                    if r["scene_label"] == scene and r["variant"] == variant
+                ),
+                key=lambda r: r["q"],
+            )
+            if not series:
+                continue
+            q = np.array([r["q"] for r in series])
+            var = _numbers(r["variance"] for r in series)
+            var_se = np.nan_to_num(_numbers(r["variance_stderr"] for r in series))
+            rays = _numbers(r["rays_per_sample"] for r in series)
+            eff = _numbers(r["efficiency_rays"] for r in series)
+            ok = np.array([bool(r["reliable"]) for r in series])
+            if np.any(var > 0):
+                floor = min(floor, var[var > 0].min())
+            for mask, face in ((ok, colour), (~ok, "white")):
+                axes[0].errorbar(
+                    q[mask],
+                    var[mask],
+                    yerr=2 * var_se[mask],
+                    fmt="o",
+                    ms=4,
+                    color=colour,
+                    mfc=face,
+                    capsize=2,
+                    ls="none",
+                )
+                axes[1].plot(q[mask], rays[mask], "o", ms=4, color=colour, mfc=face)
+                axes[2].plot(q[mask], eff[mask], "o", ms=4, color=colour, mfc=face)
+            finite_eff = np.where(ok & np.isfinite(eff), eff, -np.inf)  # NaN: exact
+            if np.isfinite(finite_eff).any():
+                best = int(np.argmax(finite_eff))
+                axes[2].plot(
+                    q[best],
+                    eff[best],
+                    marker="*",
+                    ms=15,
+                    mfc="white",
+                    color=colour,
+                    ls="none",
+                )
+            axes[0].plot([], [], "o-", color=colour, label=variant)
+            curve = next(
+                (c for c in curves if c["scene"] == scene and c["variant"] == variant),
+                None,
+            )
+            if curve is None:
+                continue
+            cq = np.array(curve["q"])
+            finite = np.array(curve["finite"], bool)
+            cv = np.array([np.nan if v is None else v for v in curve["variance"]])
+            ce = np.array(
+                [np.nan if v is None else v for v in curve["efficiency_rays"]]
+            )
+            axes[0].plot(cq[finite], cv[finite], "-", color=colour, lw=1.2)
+            axes[1].plot(cq, curve["rays"], "-", color=colour, lw=1.2)
+            good = finite & np.isfinite(ce)
+            axes[2].plot(cq[good], ce[good], "-", color=colour, lw=1.2)
+            if good.any():
+                best = int(np.nanargmax(np.where(good, ce, np.nan)))
+                axes[2].plot(
+                    cq[best], ce[best], marker="*", ms=13, color=colour, ls="none"
+                )
+                axes[2].annotate(
+                    f"q*={cq[best]:.2g}",
+                    (cq[best], ce[best]),
+                    textcoords="offset points",
+                    xytext=(5, 5),
+                    fontsize=7,
+                    color=colour,
+                )
+            if (~finite).any():
+                lo = float(cq[~finite].min())
+                infinite_from = lo if infinite_from is None else min(infinite_from, lo)
+        if infinite_from is not None:
+            for ax in axes:
+                ax.axvspan(infinite_from, 1.0, color="0.5", alpha=0.12, lw=0)
+            axes[0].annotate(
+                f"infinite variance\n(q ≥ {infinite_from:.2f})",
+                (infinite_from, 0.98),
+                xycoords=("data", "axes fraction"),
+                va="top",
+                fontsize=8,
+                xytext=(4, 0),
+                textcoords="offset points",
+            )
+        for ax in axes:
+            ax.set_yscale("log")
+            ax.set_xlabel("roulette termination probability q")
+            ax.set_xlim(0.0, 1.0)
+            ax.grid(alpha=0.3, which="both")
+        if np.isfinite(floor):
+            axes[0].set_ylim(bottom=floor / 10)
+        axes[0].set_ylabel("variance of one sample (radiance²)")
+        axes[1].set_ylabel("rays per sample")
+        axes[2].set_ylabel("efficiency 1 / (variance × rays per sample)")
+        axes[0].set_title(scene, fontsize=10, loc="left")
+    from matplotlib.lines import Line2D
+
+    extra = [
+        Line2D([], [], color="0.3", ls="-", label="closed form"),
+        Line2D([], [], color="0.3", marker="o", ls="", label="measured"),
+        Line2D([], [], color="0.3", marker="o", mfc="white", ls="",
+               label="measured, flagged unreliable"),
+        Line2D([], [], color="0.3", marker="*", ms=12, ls="",
+               label="best efficiency (hollow: measured)"),
+    ]  # fmt: skip
+    handles, _ = grid[0][0].get_legend_handles_labels()
+    grid[0][1].legend(handles=handles + extra, fontsize=7, loc="upper right")
+    fig.suptitle(title or "variance, cost and efficiency against q")
+    return _save(fig, stem)
+
+
+def bias_vs_depth(rows: list[dict], stem: str | Path, title: str = "") -> list[Path]:
+    """Left: measured bias of FixedDepth(N) with its CI against -Σ_{k>N} L_k, and the
+    roulette estimators beside it.  Right: MSE against a budget of rays,
+    MSE(B) = bias² + variance · (rays per sample) / B, for every configuration (the
+    exact bias for FixedDepth, zero for roulette)."""
+    stem = Path(stem)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13.0, 4.8), layout="constrained")
+    fixed = sorted(
+        (r for r in rows if r["termination"] == "fixed"), key=lambda r: r["depth"]
+    )
+    others = [r for r in rows if r["termination"] != "fixed"]
+    if fixed:
+        n = np.array([r["depth"] for r in fixed])
+        bias = np.array([r["bias"] for r in fixed])
+        low = np.array([r["ci_low"] - r["reference"] for r in fixed])
+        high = np.array([r["ci_high"] - r["reference"] for r in fixed])
+        ax.errorbar(
+            n,
+            bias,
+            yerr=[bias - low, high - bias],
+            fmt="o",
+            capsize=2,
+            label="FixedDepth(N), measured bias ± CI",
+        )
+        ax.plot(
+            n,
+            [r["expected_bias"] for r in fixed],
+            "k_",
+            ms=14,
+            mew=1.5,
+            label="exact bias −Σ_{k>N} L_k",
+        )
+    x0 = (max(r["depth"] for r in fixed) + 2) if fixed else 0
+    for i, r in enumerate(others):
+        ax.errorbar(
+            x0 + i,
+            r["bias"],
+            yerr=[
+                [r["bias"] - (r["ci_low"] - r["reference"])],
+                [(r["ci_high"] - r["reference"]) - r["bias"]],
+            ],
+            fmt="s",
+            capsize=2,
+            color="tab:green",
+        )
+        ax.annotate(
+            _short(r).split("  ")[-1],
+            (x0 + i, r["bias"]),
+            rotation=90,
+            fontsize=7,
+            textcoords="offset points",
+            xytext=(4, 8),
+        )
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("truncation depth N (green: roulette, unbiased)")
+    ax.set_ylabel("bias of the estimate of L (radiance)")
+    ax.set_yscale("symlog", linthresh=1e-4)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    budget = np.geomspace(1e2, 1e9, 200)
+    cmap = plt.get_cmap("viridis")
+    for i, r in enumerate(fixed):
+        # the exact truncation bias where it is known (the measured one is noisy)
+        bias = r["expected_bias"] if r.get("expected_bias") else r["bias"]
+        mse = bias**2 + r["variance"] * r["rays_per_sample"] / budget
+        ax2.plot(
+            budget,
+            mse,
+            color=cmap(i / max(1, len(fixed) - 1)),
+            lw=1,
+            label=f"N={r['depth']}" if i % 4 == 0 or i == len(fixed) - 1 else None,
+        )
+    for r in others:
+        mse = r["variance"] * r["rays_per_sample"] / budget
+        ax2.plot(budget, mse, "--", lw=1.5, label=_short(r).split("  ")[-1])
+    ax2.set_xscale("log")
+    ax2.set_yscale("log")
+    ax2.set_xlabel("budget B (rays traced)")
+    ax2.set_ylabel("mean squared error of the estimate (radiance²)")
+    ax2.grid(alpha=0.3, which="both")
+    ax2.legend(fontsize=7, ncol=2)
+    fig.suptitle(title or "truncation bias against depth, and MSE against cost")
+    return _save(fig, stem)

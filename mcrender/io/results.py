@@ -28,7 +28,9 @@ CSV_COLUMNS = (
     "expected_bias", "p_value", "reject", "p_value_expected", "verdict", "exact",
     "rays_per_sample", "path_length",
     "seconds_per_sample", "efficiency", "efficiency_rays", "kurtosis", "max_share",
-    "reliable", "diagnostics", "label",
+    "reliable", "diagnostics", "variance_theory", "rays_theory", "path_length_theory",
+    "finite_variance_theory", "efficiency_rays_theory", "scene_label", "variant",
+    "label",
 )  # fmt: skip
 
 
@@ -78,6 +80,8 @@ def read_json(path: str | Path) -> dict:
 
 
 def _cell(value) -> str:
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
     value = _clean(value)
     if value is None:
         return ""
