@@ -1,0 +1,687 @@
+"""Triangle-mesh loading: the built-in Cornell box, the tables of from_arrays, every
+loader error with its message, and PLY/GLB round trips through trimesh's exporters."""
+
+import json
+import re
+import struct
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcrender.scenes import mesh
+from mcrender.scenes.base import SceneError
+from mcrender.scenes.camera import Camera
+from mcrender.scenes.mesh import SceneWarning
+from mcrender.scenes.triangles import LIGHT_SELECTION
+
+SHARED = Path("/work/shared/scenes/cornell-box")
+
+WHITE = (0.885809, 0.698859, 0.666422)
+RED = (0.570068, 0.0430135, 0.0443706)
+GREEN = (0.105421, 0.37798, 0.076425)
+LIGHT_KE = (18.387, 13.9873, 6.75357)
+
+
+def _np(x):
+    return np.asarray(x, dtype=np.float64)
+
+
+@pytest.fixture(scope="module")
+def cornell():
+    return mesh.load("cornell-box")
+
+
+def _first(loaded, name):
+    return loaded.triangle_names.index(name)
+
+
+# --- the built-in Cornell box ----------------------------------------------------
+
+
+def test_builtin_scenes_lists_cornell_box():
+    assert "cornell-box" in mesh.builtin_scenes()
+
+
+def test_cornell_box_counts_and_light(cornell):
+    s = cornell.scene
+    assert s.v0.shape == (36, 3) and cornell.dropped_degenerate == 0
+    assert len(cornell.triangle_names) == 36
+    emitters = np.asarray(s.emitters)
+    assert emitters.shape == (2,) and s.emitters.dtype == np.int32
+    assert {cornell.triangle_names[i] for i in emitters} == {"light"}
+    np.testing.assert_allclose(_np(s.emission)[emitters], [LIGHT_KE] * 2, rtol=1e-6)
+    np.testing.assert_allclose(_np(s.normal)[emitters], [(0, -1, 0)] * 2, atol=1e-7)
+    assert abs(_np(s.area)[emitters].sum() - 0.1748) < 1e-4
+    # Only the light emits.
+    others = np.setdiff1d(np.arange(36), emitters)
+    assert np.all(_np(s.emission)[others] == 0.0)
+    # Light albedo is white's (it also reflects).
+    np.testing.assert_allclose(_np(s.albedo)[emitters], [WHITE] * 2, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "name, albedo, normal",
+    [
+        ("red-wall", RED, (1, 0, 0)),
+        ("green-wall", GREEN, (-1, 0, 0)),
+        ("floor", WHITE, (0, 1, 0)),
+        ("ceiling", WHITE, (0, -1, 0)),
+        ("back", WHITE, (0, 0, 1)),
+        ("small-box", WHITE, None),
+        ("large-box", WHITE, None),
+    ],
+)
+def test_cornell_box_walls(cornell, name, albedo, normal):
+    idx = [i for i, n in enumerate(cornell.triangle_names) if n == name]
+    assert len(idx) == (12 if "box" in name else 2)
+    np.testing.assert_allclose(_np(cornell.scene.albedo)[idx], [albedo] * len(idx))
+    if normal is not None:
+        np.testing.assert_allclose(
+            _np(cornell.scene.normal)[idx], [normal] * len(idx), atol=1e-7
+        )
+
+
+def test_cornell_box_materials_camera_and_tables(cornell):
+    assert cornell.name == "cornell-box"
+    assert cornell.source.endswith("cornell_box.obj")
+    assert set(cornell.material_names) == {"white", "red", "green", "light"}
+    assert isinstance(cornell.camera, Camera)
+    assert cornell.camera.origin == (0.0, 0.0, 3.9) and cornell.camera.width == 128
+    s = cornell.scene
+    walls = 5 * 4.0
+    light = 0.46 * 0.38
+    small = 2 * 0.36 + 4 * 0.36
+    large = 2 * 0.36 + 4 * 0.6 * 1.22
+    np.testing.assert_allclose(float(s.total_area), walls + light + small + large, 1e-5)
+    assert float(s.area_cdf[-1]) == 1.0
+    np.testing.assert_allclose(float(s.eps_offset), 1e-4 * 1.01, rtol=1e-6)
+    # Two equal light triangles: every strategy picks each with probability 1/2.
+    np.testing.assert_allclose(_np(s.light_cdf), [[0.5, 1.0]] * 3, atol=1e-7)
+
+
+def test_cornell_box_box_faces_point_into_the_room(cornell):
+    s = cornell.scene
+    centre = {"small-box": (0.335, -0.7, 0.38), "large-box": (-0.33, -0.4, -0.28)}
+    for name, c in centre.items():
+        idx = [i for i, n in enumerate(cornell.triangle_names) if n == name]
+        tri_centre = _np(s.v0)[idx] + (_np(s.e1)[idx] + _np(s.e2)[idx]) / 3.0
+        outward = np.einsum("ij,ij->i", _np(s.normal)[idx], tri_centre - np.array(c))
+        assert np.all(outward > 0.0)
+
+
+def test_cornell_box_from_directory_file_and_winding_agree(cornell):
+    for other in (
+        mesh.load(SHARED),
+        mesh.load(SHARED / "cornell_box.obj"),
+        mesh.load("cornell-box", face_normals="winding"),
+    ):
+        for a, b in zip(cornell.scene, other.scene, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert mesh.load(SHARED / "cornell_box.obj").camera is None
+    assert mesh.load(SHARED).camera == cornell.camera
+
+
+def test_single_object_file(cornell):
+    light = mesh.load(SHARED / "light.obj")
+    assert light.scene.v0.shape == (2, 3) and light.triangle_names == ("light",) * 2
+    np.testing.assert_allclose(float(light.scene.total_area), 0.1748, rtol=1e-6)
+
+
+# --- from_arrays tables ----------------------------------------------------------
+
+
+def _quad_free_scene():
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(7, 3, 3))
+    albedo = rng.uniform(0, 1, size=(7, 3))
+    emission = np.zeros((7, 3))
+    emission[1] = (1.0, 2.0, 3.0)
+    emission[4] = (0.0, 0.5, 0.0)
+    emission[6] = (10.0, 0.0, 0.1)
+    return v, albedo, emission
+
+
+def test_from_arrays_tables():
+    v, albedo, emission = _quad_free_scene()
+    s = mesh.from_arrays(v, albedo, emission)
+    for leaf in s:
+        assert leaf.dtype == (np.int32 if leaf is s.emitters else np.float32)
+    cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    np.testing.assert_allclose(_np(s.area), area, rtol=1e-6)
+    np.testing.assert_allclose(
+        _np(s.normal), cross / np.linalg.norm(cross, axis=1)[:, None], atol=1e-6
+    )
+    np.testing.assert_allclose(_np(s.e1), v[:, 1] - v[:, 0], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(float(s.total_area), area.sum(), rtol=1e-6)
+    np.testing.assert_allclose(_np(s.area_cdf), np.cumsum(area) / area.sum(), 1e-6)
+    assert float(s.area_cdf[-1]) == 1.0
+    np.testing.assert_allclose(float(s.eps_offset), 1e-4 * np.abs(v).max(), 1e-6)
+
+    assert np.asarray(s.emitters).tolist() == [1, 4, 6]
+    pmf = _np(s.light_pmf)
+    cdf = _np(s.light_cdf)
+    assert pmf.shape == (3, 7) and cdf.shape == (3, 3)
+    np.testing.assert_allclose(pmf.sum(axis=1), 1.0, atol=1e-6)
+    assert np.all(cdf[:, -1] == 1.0)
+    assert np.all(pmf[:, [0, 2, 3, 5]] == 0.0)
+    np.testing.assert_allclose(
+        np.diff(cdf, prepend=0.0, axis=1), pmf[:, [1, 4, 6]], 1e-6
+    )
+    lum = emission @ np.array([0.2126, 0.7152, 0.0722])
+    rows = dict(zip(LIGHT_SELECTION, pmf, strict=True))
+    power = area * lum
+    np.testing.assert_allclose(rows["power"], power / power.sum(), rtol=1e-6)
+    np.testing.assert_allclose(rows["uniform"][[1, 4, 6]], 1.0 / 3.0, rtol=1e-6)
+    area_e = np.where(lum > 0, area, 0.0)
+    np.testing.assert_allclose(rows["area"], area_e / area_e.sum(), rtol=1e-6)
+
+
+def test_from_arrays_normals_rewind_triangles():
+    v = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]] * 2, dtype=float)
+    s = mesh.from_arrays(
+        v, 0.5 * np.ones(3), np.zeros(3), normals=[(0, 0, 1), (0, 0, -1)]
+    )
+    np.testing.assert_allclose(_np(s.normal), [(0, 0, 1), (0, 0, -1)])
+    # The winding is swapped too: cross(e1, e2) agrees with the stored normal.
+    cross = np.cross(_np(s.e1), _np(s.e2))
+    assert np.all(np.einsum("ij,ij->i", cross, _np(s.normal)) > 0)
+    per_corner = np.broadcast_to(np.array([0, 0, -1.0]), (2, 3, 3))
+    s2 = mesh.from_arrays(v, 0.5 * np.ones(3), np.zeros(3), normals=per_corner)
+    np.testing.assert_allclose(_np(s2.normal), [(0, 0, -1)] * 2)
+
+
+def test_from_arrays_without_emitter_has_a_dummy_light():
+    v = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], dtype=float)
+    s = mesh.from_arrays(v, [0.5, 0.5, 0.5], [0.0, 0.0, 0.0])
+    assert np.asarray(s.emitters).tolist() == [0]
+    assert np.all(_np(s.light_pmf) == 0.0) and np.all(_np(s.light_cdf) == 1.0)
+    with pytest.raises(SceneError, match="no emitter"):
+        mesh.from_arrays(v, [0.5] * 3, [0.0] * 3, require_emitter=True)
+
+
+@pytest.mark.parametrize(
+    "albedo, emission, message",
+    [
+        ([1.2, 0.5, 0.5], [0, 0, 0], r"albedo must be \[0, 1\]"),
+        ([-0.1, 0.5, 0.5], [0, 0, 0], r"albedo must be \[0, 1\]"),
+        ([0.5, 0.5, 0.5], [0, -1, 0], "emission must be >= 0"),
+        ([0.5, 0.5, np.nan], [0, 0, 0], "albedo"),
+    ],
+)
+def test_from_arrays_rejects_bad_materials(albedo, emission, message):
+    v = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], dtype=float)
+    with pytest.raises(SceneError, match=message):
+        mesh.from_arrays(v, albedo, emission)
+
+
+def test_from_arrays_rejects_bad_geometry():
+    good = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    with pytest.raises(SceneError, match="degenerate"):
+        mesh.from_arrays([good, [[0, 0, 0], [1, 1, 1], [2, 2, 2]]], [0.5] * 3, [1] * 3)
+    with pytest.raises(SceneError, match="NaN or infinite"):
+        mesh.from_arrays([[[0, 0, np.inf], [1, 0, 0], [0, 1, 0]]], [0.5] * 3, [1] * 3)
+    with pytest.raises(SceneError, match=r"shape \[T, 3, 3\]"):
+        mesh.from_arrays(np.zeros((2, 3)), [0.5] * 3, [1] * 3)
+    with pytest.raises(SceneError, match="no triangles"):
+        mesh.from_arrays(np.zeros((0, 3, 3)), [0.5] * 3, [1] * 3)
+
+
+# --- loader errors ----------------------------------------------------------------
+
+MTL = """newmtl white
+Kd 0.5 0.5 0.5
+newmtl lamp
+Kd 0.5 0.5 0.5
+Ke 4 4 4
+"""
+
+OBJ = """mtllib scene.mtl
+o tri
+usemtl white
+v 0 0 0
+v 1 0 0
+v 0 1 0
+v 0 0 1
+f 1 2 3
+usemtl lamp
+f 1 3 4
+"""
+
+
+def _write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _named(path):
+    return re.escape(str(path))
+
+
+def test_small_obj_loads(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "scene.obj", OBJ)
+    loaded = mesh.load(path)
+    assert loaded.material_names == ("white", "lamp")
+    assert np.asarray(loaded.scene.emitters).tolist() == [1]
+    np.testing.assert_allclose(_np(loaded.scene.emission)[1], [4, 4, 4])
+    # A directory with scene.obj loads the same.
+    assert mesh.load(tmp_path).scene.v0.shape == (2, 3)
+
+
+def test_missing_file(tmp_path):
+    path = tmp_path / "nothing.obj"
+    with pytest.raises(SceneError, match=_named(path) + ".*no such file"):
+        mesh.load(path)
+    with pytest.raises(SceneError, match="built-in scenes: .*cornell-box"):
+        mesh.load("no-such-scene")
+
+
+def test_unsupported_extension(tmp_path):
+    path = _write(tmp_path, "scene.abc", "solid x\nendsolid x\n")
+    with pytest.raises(SceneError, match=_named(path) + ".*unsupported format '.abc'"):
+        mesh.load(path)
+
+
+def test_empty_obj(tmp_path):
+    path = _write(tmp_path, "empty.obj", "# nothing here\n")
+    with pytest.raises(SceneError, match=_named(path) + ".*no triangles"):
+        mesh.load(path)
+
+
+def test_nan_vertex(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "nan.obj", OBJ.replace("v 0 1 0", "v 0 nan 0"))
+    with pytest.raises(SceneError, match=_named(path) + ": line 6: NaN or infinite"):
+        mesh.load(path)
+    # Formats without line numbers name the triangle.
+    ply = PLY_ASCII.replace("1 1 0\n", "1 inf 0\n")
+    path = _write(tmp_path, "nan.ply", ply)
+    with pytest.raises(
+        SceneError, match=_named(path) + ": NaN or infinite .*triangle 0"
+    ):
+        mesh.load(path)
+
+
+def test_degenerate_triangle_dropped_with_count_and_warning(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    text = OBJ + "v 2 2 2\nf 1 1 2\nf 1 5 5\n"
+    path = _write(tmp_path, "degenerate.obj", text)
+    with pytest.warns(SceneWarning, match=_named(path) + ".*dropped 2 degenerate"):
+        loaded = mesh.load(path)
+    assert loaded.dropped_degenerate == 2
+    assert loaded.scene.v0.shape == (2, 3) and len(loaded.triangle_names) == 2
+
+
+def test_no_warning_without_degenerate_triangles(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "scene.obj", OBJ)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mesh.load(path)
+
+
+def test_only_degenerate_triangles(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(
+        tmp_path, "flat.obj", "mtllib scene.mtl\nusemtl white\nv 0 0 0\nf 1 1 1\n"
+    )
+    with pytest.raises(SceneError, match=_named(path) + ".*all 1 are degenerate"):
+        mesh.load(path)
+
+
+def test_material_without_kd(tmp_path):
+    mtl = _write(
+        tmp_path, "scene.mtl", MTL.replace("Kd 0.5 0.5 0.5\nnewmtl lamp", "newmtl lamp")
+    )
+    path = _write(tmp_path, "scene.obj", OBJ)
+    with pytest.raises(SceneError, match=_named(mtl) + ".*'white' has no Kd"):
+        mesh.load(path)
+
+
+@pytest.mark.parametrize(
+    "mtl_text, message",
+    [
+        (MTL.replace("Kd 0.5 0.5 0.5\nnewmtl lamp", "Kd 1.5 0.5 0.5\nnewmtl lamp"),
+         r"'white': Kd .* must lie in \[0, 1\]"),
+        (MTL.replace("Ke 4 4 4", "Ke 4 -4 4"), "'lamp': Ke .* must be >= 0"),
+        (MTL.replace("Kd 0.5 0.5 0.5\nnewmtl lamp", "Kd spectral a.spd\nnewmtl lamp"),
+         "not supported"),
+    ],
+)  # fmt: skip
+def test_bad_mtl_values(tmp_path, mtl_text, message):
+    mtl = _write(tmp_path, "scene.mtl", mtl_text)
+    with pytest.raises(SceneError, match=_named(mtl) + ".*" + message):
+        mesh.load(_write(tmp_path, "scene.obj", OBJ))
+
+
+def test_obj_material_problems(tmp_path):
+    path = _write(tmp_path, "a.obj", OBJ)  # scene.mtl is absent
+    with pytest.raises(SceneError, match=_named(path) + ".*line 1: material library"):
+        mesh.load(path)
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "b.obj", OBJ.replace("usemtl lamp", "usemtl gold"))
+    with pytest.raises(SceneError, match=_named(path) + ".*'gold' is not defined"):
+        mesh.load(path)
+    path = _write(tmp_path, "c.obj", OBJ.replace("usemtl white\n", ""))
+    with pytest.raises(
+        SceneError, match=_named(path) + ".*line 7: face has no material"
+    ):
+        mesh.load(path)
+
+
+def test_obj_syntax_problems(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "a.obj", OBJ + "f 1 2 9\n")
+    with pytest.raises(SceneError, match=_named(path) + ".*line 11: .*vertex 9"):
+        mesh.load(path)
+    path = _write(tmp_path, "b.obj", OBJ.replace("v 0 0 1", "v 0 zero 1"))
+    with pytest.raises(SceneError, match=_named(path) + ".*line 7: vertex 'v'"):
+        mesh.load(path)
+
+
+def test_obj_polygons_negative_indices_and_vn_orientation(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    text = (
+        "mtllib scene.mtl\nusemtl lamp\n"
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvn 0 0 -1\n"
+        "f -4//1 -3//1 -2//1 -1//1\n"
+    )
+    path = _write(tmp_path, "quad.obj", text)
+    by_file = mesh.load(path)
+    assert by_file.scene.v0.shape == (2, 3)
+    np.testing.assert_allclose(float(by_file.scene.total_area), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(_np(by_file.scene.normal), [(0, 0, -1)] * 2)
+    by_winding = mesh.load(path, face_normals="winding")
+    np.testing.assert_allclose(_np(by_winding.scene.normal), [(0, 0, 1)] * 2)
+    with pytest.raises(SceneError, match="face_normals"):
+        mesh.load(path, face_normals="smooth")
+
+
+def test_require_emitter(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "dark.obj", OBJ.replace("usemtl lamp\n", ""))
+    assert np.all(_np(mesh.load(path).scene.light_pmf) == 0.0)
+    with pytest.raises(SceneError, match=_named(path) + ".*no emitter"):
+        mesh.load(path, require_emitter=True)
+
+
+# --- PLY and glTF round trips (trimesh's exporters) ----------------------------------
+
+
+def _sorted(vertices, *arrays):
+    """Rows sorted by triangle centroid, so exporters may reorder."""
+    key = np.round(vertices.mean(axis=1), 6)
+    order = np.lexsort(key.T[::-1])
+    return [vertices[order]] + [a[order] for a in arrays]
+
+
+def _triangles(loaded):
+    s = loaded.scene
+    v0, e1, e2 = _np(s.v0), _np(s.e1), _np(s.e2)
+    return np.stack([v0, v0 + e1, v0 + e2], axis=1)
+
+
+def _two_meshes():
+    import trimesh
+
+    rng = np.random.default_rng(0)
+    box = trimesh.creation.box(extents=(1.0, 2.0, 0.5))
+    box.apply_translation((0.5, 0, 0))
+    tet = trimesh.Trimesh(
+        vertices=[[0, 0, 3], [1, 0, 3], [0, 1, 3], [0, 0, 4]],
+        faces=[[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        process=False,
+    )
+    # Colours that 8 bits hold exactly (k / 255).
+    box_rgb = rng.integers(0, 256, size=(len(box.faces), 3))
+    return box, tet, box_rgb
+
+
+def test_ply_round_trip_face_colours(tmp_path):
+    import trimesh
+
+    box, _, rgb = _two_meshes()
+    box.visual.face_colors = np.column_stack([rgb, np.full(len(rgb), 255)])
+    path = tmp_path / "box.ply"
+    path.write_bytes(box.export(file_type="ply"))
+    loaded = mesh.load(path)
+    want = box.vertices[box.faces]
+    got = _triangles(loaded)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    np.testing.assert_allclose(_np(loaded.scene.albedo), rgb / 255.0, atol=1e-7)
+    assert np.all(_np(loaded.scene.emission) == 0.0)
+    # Outward normals of the (closed, consistently wound) box.
+    np.testing.assert_allclose(_np(loaded.scene.normal), box.face_normals, atol=1e-6)
+    # ascii export reads the same.
+    path_ascii = tmp_path / "box_ascii.ply"
+    path_ascii.write_bytes(trimesh.exchange.ply.export_ply(box, encoding="ascii"))
+    ascii_loaded = mesh.load(path_ascii)
+    np.testing.assert_allclose(_triangles(ascii_loaded), want, atol=1e-6)
+    np.testing.assert_array_equal(
+        _np(ascii_loaded.scene.albedo), _np(loaded.scene.albedo)
+    )
+
+
+def test_ply_round_trip_vertex_colours(tmp_path):
+    _, tet, _ = _two_meshes()
+    vrgb = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [51, 102, 153]])
+    tet.visual.vertex_colors = np.column_stack([vrgb, np.full(4, 255)])
+    path = _write_bytes(tmp_path / "tet.ply", tet.export(file_type="ply"))
+    loaded = mesh.load(path)
+    np.testing.assert_allclose(_triangles(loaded), tet.vertices[tet.faces], atol=1e-6)
+    np.testing.assert_allclose(
+        _np(loaded.scene.albedo), (vrgb / 255.0)[tet.faces].mean(axis=1), atol=1e-6
+    )
+
+
+PLY_ASCII = """ply
+format ascii 1.0
+comment quad and triangle; emission as face properties
+element vertex 5
+property float x
+property float y
+property float z
+element face 2
+property list uchar int vertex_indices
+property uchar red
+property uchar green
+property uchar blue
+property float emission_red
+property float emission_green
+property float emission_blue
+end_header
+0 0 0
+1 0 0
+1 1 0
+0 1 0
+0 0 1
+4 0 1 2 3 255 0 51 0 0 0
+3 0 4 1 10 10 10 1.5 2.5 3.5
+"""
+
+
+def test_ply_polygons_and_emission_convention(tmp_path):
+    loaded = mesh.load(_write(tmp_path, "lamp.ply", PLY_ASCII))
+    s = loaded.scene
+    assert s.v0.shape == (3, 3)
+    assert np.asarray(s.emitters).tolist() == [2]
+    np.testing.assert_allclose(_np(s.emission)[2], [1.5, 2.5, 3.5])
+    np.testing.assert_allclose(_np(s.albedo)[:2], [[1.0, 0.0, 0.2]] * 2)
+    np.testing.assert_allclose(_np(s.area), [0.5, 0.5, 0.5], rtol=1e-6)
+
+
+def test_ply_binary_variable_polygons_big_endian(tmp_path):
+    header = (
+        b"ply\nformat binary_big_endian 1.0\nelement vertex 5\n"
+        b"property double x\nproperty double y\nproperty double z\n"
+        b"property float red\nproperty float green\nproperty float blue\n"
+        b"element face 2\nproperty list uchar uint vertex_indices\nend_header\n"
+    )
+    verts = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1)]
+    body = b"".join(struct.pack(">3d3f", *v, 0.25, 0.5, 0.75) for v in verts)
+    body += struct.pack(">B4I", 4, 0, 1, 2, 3) + struct.pack(">B3I", 3, 0, 4, 1)
+    loaded = mesh.load(_write_bytes(tmp_path / "mixed.ply", header + body))
+    assert loaded.scene.v0.shape == (3, 3)
+    np.testing.assert_allclose(_np(loaded.scene.albedo), [[0.25, 0.5, 0.75]] * 3)
+
+
+def _write_bytes(path, data):
+    path.write_bytes(data)
+    return path
+
+
+def test_ply_errors(tmp_path):
+    no_colour = PLY_ASCII.replace(
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n", ""
+    )
+    no_colour = no_colour.replace(" 255 0 51", "").replace(" 10 10 10", "")  # fmt: skip
+    path = _write(tmp_path, "grey.ply", no_colour)
+    with pytest.raises(SceneError, match=_named(path) + ".*no albedo"):
+        mesh.load(path)
+    path = _write(tmp_path, "short.ply", PLY_ASCII[: PLY_ASCII.rindex("3 0 4")])
+    with pytest.raises(SceneError, match=_named(path) + ".*ends early"):
+        mesh.load(path)
+    path = _write(tmp_path, "bad.ply", "plx\n")
+    with pytest.raises(SceneError, match=_named(path) + ".*not a PLY"):
+        mesh.load(path)
+
+
+def _glb_json(data: bytes) -> dict:
+    (n,) = struct.unpack_from("<I", data, 12)
+    return json.loads(data[20 : 20 + n])
+
+
+def _glb_with_json(data: bytes, doc: dict) -> bytes:
+    (n,) = struct.unpack_from("<I", data, 12)
+    rest = data[20 + n :]
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + rest
+    return b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body
+
+
+def test_glb_round_trip_materials_colours_and_transforms(tmp_path):
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    box, tet, _ = _two_meshes()
+    box.visual = trimesh.visual.TextureVisuals(
+        material=PBRMaterial(
+            name="lamp",
+            baseColorFactor=[51, 102, 204, 255],
+            emissiveFactor=[0.5, 0.25, 1.0],
+        )
+    )
+    vrgb = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [51, 102, 153]])
+    tet.visual.vertex_colors = np.column_stack([vrgb, np.full(4, 255)])
+    scene = trimesh.Scene()
+    scene.add_geometry(box, geom_name="box", node_name="lamp-box")
+    moved = np.eye(4)
+    moved[:3, 3] = (0.0, 5.0, 0.0)
+    moved[0, 0] = -1.0  # a mirror: the winding must be reversed
+    scene.add_geometry(tet, geom_name="tet", node_name="tet-node", transform=moved)
+    data = scene.export(file_type="glb")
+    loaded = mesh.load(_write_bytes(tmp_path / "scene.glb", data))
+
+    tet_world = tet.vertices[tet.faces] @ moved[:3, :3].T + moved[:3, 3]
+    want_v = np.concatenate([box.vertices[box.faces], tet_world])
+    want_albedo = np.concatenate(
+        [
+            np.broadcast_to(np.array([51, 102, 204]) / 255.0, (len(box.faces), 3)),
+            (vrgb / 255.0)[tet.faces].mean(axis=1),
+        ]
+    )
+    want_emission = np.concatenate(
+        [np.broadcast_to([0.5, 0.25, 1.0], (len(box.faces), 3)), np.zeros((4, 3))]
+    )
+    got = _triangles(loaded)
+    # Same triangles up to the order of each triangle's corners (mirror rewinds).
+    got_s, got_a, got_e = _sorted(
+        got, _np(loaded.scene.albedo), _np(loaded.scene.emission)
+    )
+    want_s, want_a, want_e = _sorted(want_v, want_albedo, want_emission)
+    np.testing.assert_allclose(
+        np.sort(got_s, axis=1), np.sort(want_s, axis=1), atol=1e-5
+    )
+    np.testing.assert_allclose(got_a, want_a, atol=1e-6)
+    np.testing.assert_allclose(got_e, want_e, atol=1e-7)
+    assert set(loaded.triangle_names) == {"lamp-box", "tet-node"}
+    # The mirrored tetrahedron still has outward normals.
+    idx = [i for i, n in enumerate(loaded.triangle_names) if n == "tet-node"]
+    centre = tet_world.reshape(-1, 3).mean(axis=0)
+    s = loaded.scene
+    tri_centre = _np(s.v0)[idx] + (_np(s.e1)[idx] + _np(s.e2)[idx]) / 3.0
+    assert np.all(np.einsum("ij,ij->i", _np(s.normal)[idx], tri_centre - centre) > 0)
+
+    # KHR_materials_emissive_strength multiplies emissiveFactor.
+    doc = _glb_json(data)
+    doc["materials"][0]["extensions"] = {
+        "KHR_materials_emissive_strength": {"emissiveStrength": 8.0}
+    }
+    doc["extensionsUsed"] = ["KHR_materials_emissive_strength"]
+    strong = mesh.load(_write_bytes(tmp_path / "strong.glb", _glb_with_json(data, doc)))
+    np.testing.assert_allclose(
+        _np(strong.scene.emission).max(axis=0), [4.0, 2.0, 8.0], rtol=1e-6
+    )
+    # A required extension that is not supported is an error naming it.
+    doc["extensionsRequired"] = ["KHR_draco_mesh_compression"]
+    path = _write_bytes(tmp_path / "draco.glb", _glb_with_json(data, doc))
+    with pytest.raises(SceneError, match=_named(path) + ".*KHR_draco_mesh_compression"):
+        mesh.load(path)
+
+
+def test_gltf_without_albedo_is_an_error(tmp_path):
+    import trimesh
+
+    _, tet, _ = _two_meshes()
+    data = trimesh.Scene({"tet": tet}).export(file_type="glb")
+    doc = _glb_json(data)
+    doc["meshes"][0]["primitives"][0].pop("material", None)
+    doc["meshes"][0]["primitives"][0]["attributes"].pop("COLOR_0", None)
+    path = _write_bytes(tmp_path / "plain.glb", _glb_with_json(data, doc))
+    with pytest.raises(SceneError, match=_named(path) + ".*albedo is unknown"):
+        mesh.load(path)
+
+
+@pytest.mark.parametrize("embed", [False, True])
+def test_gltf_with_external_or_embedded_buffers(tmp_path, embed):
+    import trimesh
+
+    box, _, _ = _two_meshes()
+    box.visual.face_colors = [51, 102, 153, 255]
+    files = trimesh.Scene({"box": box}).export(file_type="gltf", embed_buffers=embed)
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    loaded = mesh.load(tmp_path / "model.gltf")
+    np.testing.assert_allclose(_triangles(loaded), box.vertices[box.faces], atol=1e-6)
+    np.testing.assert_allclose(
+        _np(loaded.scene.albedo), [[0.2, 0.4, 0.6]] * len(box.faces), atol=1e-7
+    )
+    if not embed:
+        (tmp_path / "gltf_buffer_0.bin").unlink()
+        with pytest.raises(SceneError, match="gltf_buffer_0.bin is missing"):
+            mesh.load(tmp_path / "model.gltf")
+
+
+def test_gltf_strips_and_fans_keep_the_winding():
+    quad = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=float)
+    strip = mesh._gltf_triangle_indices(5, np.array([0, 1, 2, 3]))
+    fan = mesh._gltf_triangle_indices(6, np.array([0, 1, 3, 2]))
+    for tri in (strip, fan):
+        v = quad[tri]
+        cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        np.testing.assert_allclose(cross, [(0, 0, 1)] * 2)
+
+
+def test_other_formats_go_through_trimesh(tmp_path):
+    """An STL (read by trimesh) has geometry but no colours: refused, naming the file."""
+    import trimesh
+
+    path = tmp_path / "box.stl"
+    trimesh.creation.box().export(path)
+    with pytest.raises(SceneError, match="box.stl: no colours, so no albedo"):
+        mesh.load(path)
