@@ -275,6 +275,10 @@ def _load_config(spec: str | None):
     return config.load(path)
 
 
+def _fmt(value, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
 def _format_table(rows: list[dict]) -> str:
     header = ("configuration", "mean ± stderr", "exact L", "bias", "p", "verdict",
               "rays/s.", "variance", "efficiency")  # fmt: skip
@@ -284,9 +288,9 @@ def _format_table(rows: list[dict]) -> str:
         lines.append((
             r["label"],
             f"{r['mean']:.5f} ± {r['stderr']:.5f}",
-            f"{r['reference']:.5f}",
-            f"{r['bias']:+.5f}",
-            f"{r['p_value']:.2g}",
+            _fmt(r.get("reference"), ".5f"),
+            _fmt(r.get("bias"), "+.5f"),
+            _fmt(r.get("p_value"), ".2g"),
             verdict,
             f"{r['rays_per_sample']:.2f}",
             f"{r['variance']:.4g}",
@@ -334,6 +338,8 @@ def _run(args) -> int:
             "theory_curves": result.theory_curves,
         })  # fmt: skip
         results.write_csv(tmp / "results.csv", result.rows)
+        for item in result.images:
+            _write_image(tmp / f"{item['name']}.exr", item["image"], item["row"], cfg)
         title = cfg.description or cfg.name
         plotted = []
         if cfg.plot == "mean-ci":
@@ -357,8 +363,33 @@ def _run(args) -> int:
         "flagged unreliable (heavy tail)."
     )
     written = ["config.toml", "results.json", "results.csv"] + [p.name for p in plotted]
+    if result.images:
+        written.append(f"{len(result.images)} EXR images with PNG previews")
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0
+
+
+def _write_image(path: Path, image, row: dict, cfg) -> None:
+    """EXR (RGB, variance, stderr, settings as attributes) and a PNG preview."""
+    from mcrender import __version__
+    from mcrender.io import exr, images
+
+    attributes = {
+        "mcrender_version": __version__,
+        "spp": int(image.spp),
+        "seed": int(cfg.seed),
+        "estimator": row["label"],
+        "seconds": float(image.seconds),
+        "rays_per_sample": float(image.rays_per_sample),
+    }
+    exr.write_exr(
+        path,
+        image.rgb,
+        variance=image.variance,
+        stderr=image.stderr,
+        attributes=attributes,
+    )
+    images.write_png_preview(path.with_suffix(".png"), image.rgb)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,7 +60,7 @@ __all__ = [
     "to_toml",
 ]
 
-SCENE_TYPES = ("furnace", "cap")
+SCENE_TYPES = ("furnace", "cap", "mesh")
 TERMINATIONS = ("fixed", "roulette", "throughput")
 PLOT_KINDS = ("mean-ci", "variance-vs-q", "bias-vs-depth", "none")
 
@@ -82,11 +82,26 @@ class SceneConfig:
     emission: tuple[float, ...] = (1.0,)
     area_fraction: float = 1.0
     center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    path: str = ""  # mesh: built-in scene name, file or folder
+    width: int | None = None  # mesh: image resolution (default: the scene camera's)
+    height: int | None = None
+
+    @property
+    def is_mesh(self) -> bool:
+        return self.type == "mesh"
+
+    def load(self):
+        """A mesh scene as loaded (scene, camera, ...); SceneError names the file."""
+        from mcrender.scenes import mesh
+
+        return mesh.load(self.path)
 
     def build(self):
         """The scene pytree (raises SceneError for values outside their domain)."""
         from mcrender.scenes import analytic
 
+        if self.is_mesh:
+            return self.load().scene
         albedo = self.albedo[0] if len(self.albedo) == 1 else self.albedo
         emission = self.emission[0] if len(self.emission) == 1 else self.emission
         return analytic.cap_sphere(
@@ -95,6 +110,8 @@ class SceneConfig:
 
     @property
     def label(self) -> str:
+        if self.is_mesh:
+            return Path(self.path).name or self.path
         albedo = "/".join(f"{a:g}" for a in self.albedo)
         if self.type == "cap":
             return f"cap(rho={albedo}, a={self.area_fraction:g})"
@@ -119,6 +136,7 @@ class EstimatorConfig:
     start_depth: int = 0
     depth: int | None = None
     max_survival: float = 0.95
+    light_selection: str = "power"
 
     def options(self):
         from mcrender.estimators import path
@@ -128,6 +146,7 @@ class EstimatorConfig:
             nee=self.nee,
             scoring=self.scoring,
             mis=self.mis,
+            light_selection=self.light_selection,
         )
 
     def policy(self):
@@ -259,6 +278,7 @@ def _axis(value) -> list:
 # --- scenes -------------------------------------------------------------------
 
 _SCENE_KEYS = {"type", "radius", "albedo", "emission", "area_fraction", "center"}
+_MESH_KEYS = {"type", "path", "width", "height"}
 
 
 def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
@@ -275,10 +295,12 @@ def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
 
 def _scene_table(c: _Checker, raw, key: str) -> list[SceneConfig]:
     table = c.table(raw, key)
-    c.keys(table, _SCENE_KEYS, key)
     if "type" not in table:
         c.fail(f"{key}.type", f"missing (one of {', '.join(SCENE_TYPES)})")
     kind = c.string(table["type"], f"{key}.type", SCENE_TYPES)
+    if kind == "mesh":
+        return [_mesh_table(c, table, key)]
+    c.keys(table, _SCENE_KEYS, key)
     radius = c.number(table.get("radius", 1.0), f"{key}.radius")
     if radius <= 0:
         c.fail(f"{key}.radius", f"must be > 0, got {radius:g}")
@@ -302,6 +324,31 @@ def _scene_table(c: _Checker, raw, key: str) -> list[SceneConfig]:
                 c.fail(f"{key}.albedo", f"must lie in [0, 1), got {a:g}")
         scenes.append(SceneConfig(kind, radius, albedo, emission[0], fraction, center))
     return scenes
+
+
+def _mesh_table(c: _Checker, table: dict, key: str) -> SceneConfig:
+    from mcrender.scenes import mesh
+
+    c.keys(table, _MESH_KEYS, key)
+    if "path" not in table:
+        c.fail(f"{key}.path", "missing (a built-in scene name or a scene file/folder)")
+    spec = c.string(table["path"], f"{key}.path")
+    if spec not in mesh.builtin_scenes():
+        # a relative path is relative to the config file, not to the working directory
+        base = Path(c.source).parent if not c.source.startswith("<") else Path.cwd()
+        candidate = Path(spec) if Path(spec).is_absolute() else base / spec
+        if not candidate.exists():
+            known = ", ".join(mesh.builtin_scenes())
+            c.fail(
+                f"{key}.path",
+                f"no such file or built-in scene {spec!r} (built-in: {known})",
+            )
+        spec = str(candidate)
+    size = {}
+    for k in ("width", "height"):
+        if k in table:
+            size[k] = c.integer(table[k], f"{key}.{k}", 1)
+    return SceneConfig(type="mesh", path=spec, **size)
 
 
 def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]]:
@@ -330,6 +377,7 @@ def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]
 # --- estimators ---------------------------------------------------------------
 
 _ESTIMATOR_KEYS = {
+    "light_selection",
     "estimator",
     "direction_sampling",
     "nee",
@@ -383,6 +431,11 @@ def _estimator(c: _Checker, key: str, name: str, v: dict, path) -> EstimatorConf
         nee=c.boolean(v.get("nee", False), g + "nee"),
         mis=c.string(v.get("mis", "none"), g + "mis", path.MIS),
         scoring=c.string(v.get("scoring", "collision"), g + "scoring", path.SCORING),
+        light_selection=c.string(
+            v.get("light_selection", "power"),
+            g + "light_selection",
+            ("power", "uniform", "area"),
+        ),
         termination=termination,
         start_depth=c.integer(v.get("start_depth", 0), g + "start_depth", 0),
         max_survival=c.number(v.get("max_survival", 0.95), g + "max_survival"),
@@ -474,6 +527,8 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
         plot = c.string(table.get("kind", "mean-ci"), "plot.kind", PLOT_KINDS)
     scenes = _scenes(c, raw["scene"])
     for s in scenes:
+        if s.is_mesh:
+            continue
         o = [query.origin[i] - s.center[i] for i in range(3)]
         if math.fsum(x * x for x in o) >= s.radius**2:
             c.fail("query.origin", "must lie strictly inside the sphere")

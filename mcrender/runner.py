@@ -44,6 +44,8 @@ class ExperimentResult:
     metadata: dict
     #: closed-form curves against q, per scene and roulette variant (analytic scenes)
     theory_curves: list[dict] = field(default_factory=list)
+    #: rendered images of triangle scenes: {"name", "image", "row"}
+    images: list[dict] = field(default_factory=list)
 
 
 #: q grid of the theory curves: fine near both ends, where the behaviour changes.
@@ -66,7 +68,18 @@ def _query(cfg: ExperimentConfig) -> Ray:
 
 
 def total_samples(cfg: ExperimentConfig) -> int:
-    return cfg.samples * len(cfg.scenes) * len(cfg.estimators)
+    """Samples the experiment takes (a pixel of an image counts as a query)."""
+    total = 0
+    for scene_cfg in cfg.scenes:
+        queries = 1
+        if scene_cfg.is_mesh:
+            try:
+                cam = _camera(cfg, scene_cfg, scene_cfg.load())
+            except SceneError as err:
+                raise ConfigError(cfg.source, "scene.path", str(err)) from None
+            queries = cam.width * cam.height
+        total += cfg.samples * queries * len(cfg.estimators)
+    return total
 
 
 def run_experiment(
@@ -79,7 +92,11 @@ def run_experiment(
     alpha_row = float(tests.sidak(cfg.alpha, n_rows))
     rows: list[dict] = []
     per_bounce: list[dict] = []
+    images: list[dict] = []
     for scene_cfg in cfg.scenes:
+        if scene_cfg.is_mesh:
+            _run_images(cfg, scene_cfg, rows, images, on_samples)
+            continue
         try:
             scene = scene_cfg.build()
         except SceneError as err:
@@ -115,7 +132,86 @@ def run_experiment(
             per_bounce.append(bounce)
     metadata = _metadata(cfg, time.perf_counter() - started, alpha_row)
     curves = _theory_curves(cfg, ray) if cfg.plot == "variance-vs-q" else []
-    return ExperimentResult(cfg, rows, per_bounce, metadata, curves)
+    return ExperimentResult(cfg, rows, per_bounce, metadata, curves, images)
+
+
+def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
+    cam = loaded.camera
+    if cam is None:
+        raise ConfigError(
+            cfg.source,
+            "scene.path",
+            f"{loaded.source}: the scene has no camera (camera.json)",
+        )
+    if scene_cfg.width or scene_cfg.height:
+        cam = cam.with_resolution(
+            scene_cfg.width or cam.width, scene_cfg.height or cam.height
+        )
+    return cam
+
+
+def _run_images(cfg, scene_cfg, rows, images, on_samples) -> None:
+    """One image per estimator configuration on a triangle scene (no closed form)."""
+    from mcrender.render import render
+
+    try:
+        loaded = scene_cfg.load()
+    except SceneError as err:
+        raise ConfigError(cfg.source, "scene.path", str(err)) from None
+    cam = _camera(cfg, scene_cfg, loaded)
+    for est_cfg in cfg.estimators:
+        options = est_cfg.options()
+        estimator = registry.build(est_cfg.estimator, **vars(options))
+        params = path.PathParams(est_cfg.policy())
+        image = render(
+            estimator,
+            loaded.scene,
+            cam,
+            params,
+            cfg.samples,
+            seed=cfg.seed,
+            on_chunk=on_samples,
+        )
+        y_mean = image.rgb @ np.asarray(harness.LUMINANCE)
+        y = moments.Moments(*(np.asarray(f)[:, Y] for f in image.result.estimate))
+        y_var = np.asarray(moments.variance(y))
+        variance = float(np.mean(y_var))
+        seconds = image.seconds / (cfg.samples * cam.width * cam.height)
+        name = f"{len(images):02d}-{_slug(est_cfg.label)}"
+        row = {
+            "scene": "mesh", "albedo": None, "area_fraction": None,
+            "estimator": options.label,
+            "direction_sampling": est_cfg.direction_sampling, "nee": est_cfg.nee,
+            "mis": est_cfg.mis, "scoring": est_cfg.scoring,
+            "termination": est_cfg.termination,
+            "q": est_cfg.q if est_cfg.termination == "roulette" else None,
+            "depth": est_cfg.depth_column,
+            "max_survival": est_cfg.max_survival
+            if est_cfg.termination == "throughput" else None,
+            "n": cfg.samples,
+            "mean": float(np.mean(y_mean)),
+            "stderr": float(np.sqrt(np.sum(y_var / cfg.samples)) / y_var.size),
+            "variance": variance,
+            "rays_per_sample": image.rays_per_sample,
+            "path_length": image.path_length,
+            "seconds_per_sample": seconds,
+            "efficiency": float(tests.efficiency(variance, seconds)),
+            "efficiency_rays": float(tests.efficiency(variance, image.rays_per_sample)),
+            "verdict": "image (no closed form)",
+            "exact": False, "reject": False, "reliable": True,
+            "label": f"{scene_cfg.label} {est_cfg.label}",
+            "scene_label": scene_cfg.label,
+            "variant": _variant(est_cfg),
+            "image": f"{name}.exr",
+            "light_selection": est_cfg.light_selection,
+        }  # fmt: skip
+        rows.append(row)
+        images.append({"name": name, "image": image, "row": row})
+
+
+def _slug(text: str) -> str:
+    keep = [ch if ch.isalnum() or ch in "=.-" else "-" for ch in text]
+    return "-".join(filter(None, "".join(keep).split("-")))
 
 
 def _theory_curves(cfg: ExperimentConfig, ray) -> list[dict]:

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "Termination",
@@ -62,9 +64,33 @@ def _make(max_depth, rr_start, q, throughput_driven, max_survival) -> Terminatio
     )
 
 
+def _concrete(value):
+    """The value as a NumPy scalar, or None when it is traced (checked at build time
+    only: a traced value cannot be inspected)."""
+    if isinstance(value, jax.core.Tracer):
+        return None
+    arr = np.asarray(value)
+    return arr if arr.ndim == 0 else None
+
+
 def _check_depth(value, name: str) -> None:
-    if isinstance(value, (int, float)) and (value < 0 or value != int(value)):
+    arr = _concrete(value)
+    if arr is None:
+        return
+    if arr.dtype == bool or not np.isfinite(arr) or arr < 0 or arr != np.floor(arr):
         raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    if arr >= UNBOUNDED:
+        raise ValueError(f"{name} must be < {UNBOUNDED}, got {value!r}")
+
+
+def _check_open_unit(value, name: str) -> None:
+    arr = _concrete(value)
+    if arr is None:
+        return
+    # checked in float32, the precision the estimator runs in
+    f32 = np.float32(arr) if np.isfinite(arr) else np.float32(np.nan)
+    if not (0.0 < f32 < 1.0):
+        raise ValueError(f"{name} must lie in (0, 1), got {value!r}")
 
 
 def FixedDepth(max_depth) -> Termination:  # noqa: N802 (reads as a type)
@@ -80,8 +106,7 @@ def RussianRoulette(q, start_depth=0) -> Termination:  # noqa: N802
         q: termination probability in (0, 1); survivors are weighted by 1/(1 - q).
         start_depth: N0 >= 0 bounces before the first roulette decision.
     """
-    if isinstance(q, (int, float)) and not (0.0 < q < 1.0):
-        raise ValueError(f"q must lie in (0, 1), got {q!r}")
+    _check_open_unit(q, "q")
     _check_depth(start_depth, "start_depth")
     return _make(UNBOUNDED, start_depth, q, False, 1.0)
 
@@ -94,8 +119,7 @@ def ThroughputRoulette(start_depth=0, max_survival=0.95) -> Termination:  # noqa
     the throughput stays at 1.
     """
     _check_depth(start_depth, "start_depth")
-    if isinstance(max_survival, (int, float)) and not (0.0 < max_survival < 1.0):
-        raise ValueError(f"max_survival must lie in (0, 1), got {max_survival!r}")
+    _check_open_unit(max_survival, "max_survival")
     return _make(UNBOUNDED, start_depth, 0.0, True, max_survival)
 
 

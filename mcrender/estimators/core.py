@@ -50,4 +50,17 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
     info = EstimatorInfo(
         per_bounce=per_bounce, path_length=length, terminated_by_rr=by_rr, rays=rays
     )
-    return per_bounce.sum(0), info
+    return sum_rows(per_bounce), info
+
+
+def sum_rows(per_bounce):
+    """Σ_k per_bounce[k], added in order k = 0, 1, …
+
+    A fixed sequential order, unlike ``sum(0)`` whose reduction order XLA may change
+    with the batch shape: the estimate of an address then has the same bits in every
+    batch (1-ulp differences were measured with ``sum(0)``).
+    """
+    total = per_bounce[..., 0, :]
+    for k in range(1, per_bounce.shape[-2]):
+        total = total + per_bounce[..., k, :]
+    return total

@@ -49,6 +49,7 @@ __all__ = ["PathOptions", "PathParams", "PathState", "build"]
 DIRECTION_SAMPLING = ("cosine", "uniform")
 SCORING = ("collision", "terminal")
 MIS = ("none", "balance", "power")
+LIGHT_SELECTION = ("power", "uniform", "area")
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,8 @@ class PathOptions:
     #: False drops the 1/p roulette weight: a *biased* estimator, kept on purpose as
     #: the negative control that unbiasedness tests must reject.
     roulette_reweighting: bool = True
+    #: how NEE picks the light (an emitter): by emitted power, uniformly, or by area
+    light_selection: str = "power"
 
     def __post_init__(self):
         if self.direction_sampling not in DIRECTION_SAMPLING:
@@ -73,6 +76,11 @@ class PathOptions:
             raise ValueError(f"scoring must be one of {SCORING}, got {self.scoring!r}")
         if self.mis not in MIS:
             raise ValueError(f"mis must be one of {MIS}, got {self.mis!r}")
+        if self.light_selection not in LIGHT_SELECTION:
+            raise ValueError(
+                f"light_selection must be one of {LIGHT_SELECTION}, "
+                f"got {self.light_selection!r}"
+            )
         if self.mis != "none" and not self.nee:
             raise ValueError(
                 "mis needs nee = true (it weights NEE against BSDF sampling)"
@@ -85,6 +93,8 @@ class PathOptions:
             parts.append("nee" if self.mis == "none" else f"nee+mis-{self.mis}")
         if self.scoring != "collision":
             parts.append(self.scoring)
+        if self.nee and self.light_selection != "power":
+            parts.append(f"lights-by-{self.light_selection}")
         if not self.roulette_reweighting:
             parts.append("unweighted-rr")
         return "/".join(parts)
@@ -140,7 +150,9 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
     elif options.mis == "none":
         emitted = jnp.where(k == 0, 1.0, 0.0) * beta * hit.emission
     else:
-        pdf_light = ops.emitter_pdf_area(scene, hit, state.origin)
+        pdf_light = ops.emitter_pdf_area(
+            scene, hit, state.origin, options.light_selection
+        )
         cos_light = jnp.abs(dot(hit.normal, state.direction))
         pdf_light_sa = pdf_light * hit.t * hit.t / jnp.maximum(cos_light, 1e-12)
         w_bsdf = jnp.where(
@@ -181,7 +193,10 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
     rays = jnp.ones((), jnp.int32)
     if options.nee:
         light = ops.sample_emitter(
-            scene, streams.uniforms(state.key, k + 1, 1), hit.point
+            scene,
+            streams.uniforms(state.key, k + 1, 1),
+            hit.point,
+            options.light_selection,
         )
         d = light.point - hit.point
         r2 = dot(d, d)

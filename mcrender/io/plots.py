@@ -19,8 +19,9 @@ def mean_ci(rows: list[dict], path: str | Path, title: str = "") -> None:
     One horizontal bar per row; the dashed line is the closed-form L, the hollow
     diamond the value a truncated estimator is expected to converge to (L + bias).
     """
+    rows = [r for r in rows if r.get("reference") is not None]
     n = len(rows)
-    fig, ax = plt.subplots(figsize=(8.0, 1.2 + 0.42 * n), layout="constrained")
+    fig, ax = plt.subplots(figsize=(8.0, 1.2 + 0.42 * max(n, 1)), layout="constrained")
     y = np.arange(n)[::-1]
     for yi, row in zip(y, rows, strict=True):
         biased = row["termination"] == "fixed"

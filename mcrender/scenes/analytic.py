@@ -77,6 +77,21 @@ def _check(radius, albedo, emission, fraction) -> None:
         raise base.SceneError(f"emission must be >= 0, got {emission}")
     if not (math.isfinite(fraction) and 0.0 < fraction <= 1.0):
         raise base.SceneError(f"area_fraction must lie in (0, 1], got {fraction!r}")
+    # The estimators run in float32: a value valid in float64 may not be once stored
+    # (albedo 0.999999999 rounds to 1, a radius of 1e50 overflows, ...).
+    with np.errstate(over="ignore", under="ignore"):
+        r32 = np.float32(radius)
+        a32 = np.asarray(albedo, np.float32)
+        e32 = np.asarray(emission, np.float32)
+        cap32 = np.float32(1.0 - 2.0 * fraction)
+    if not (np.isfinite(r32) and r32 > 0 and np.isfinite(r32 * r32) and r32 * r32 > 0):
+        raise base.SceneError(f"radius {radius!r} is not representable in float32")
+    if np.any(a32 >= 1.0):
+        raise base.SceneError(f"albedo {albedo} rounds to 1 in float32: must be < 1")
+    if not np.all(np.isfinite(e32)):
+        raise base.SceneError(f"emission {emission} overflows float32")
+    if not cap32 < 1.0:
+        raise base.SceneError(f"area_fraction {fraction!r} rounds to 0 in float32")
 
 
 def cap_sphere(
@@ -157,8 +172,9 @@ def _cap_area(scene: SphereScene):
     return 2.0 * jnp.pi * scene.radius * scene.radius * (1.0 - scene.cap_cos)
 
 
-def _sample_emitter(scene: SphereScene, u, ref_point) -> EmitterSample:
-    del ref_point
+def _sample_emitter(scene: SphereScene, u, ref_point, selection="power"):
+    # One emitter (the cap): every light-selection strategy picks it.
+    del ref_point, selection
     w = warps.sample_uniform_cap(u[..., :2], scene.cap_cos)
     point = scene.center + scene.radius * w
     return EmitterSample(
@@ -170,8 +186,8 @@ def _sample_emitter(scene: SphereScene, u, ref_point) -> EmitterSample:
     )
 
 
-def _emitter_pdf_area(scene: SphereScene, hit: Hit, ref_point):
-    del ref_point
+def _emitter_pdf_area(scene: SphereScene, hit: Hit, ref_point, selection="power"):
+    del ref_point, selection
     return jnp.where(hit.valid & _in_cap(scene, hit.point), 1.0 / _cap_area(scene), 0.0)
 
 

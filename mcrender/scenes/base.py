@@ -23,10 +23,12 @@ class SceneOps(NamedTuple):
     Attributes:
         intersect: ``(scene, ray) -> Hit``, the first point seen along ``ray``.
         visible: ``(scene, p, q) -> bool``, true when segment p–q is unoccluded.
-        sample_emitter: ``(scene, u[4], ref_point) -> EmitterSample``: one point on
-            all the emitters together, pdf in the area measure (light choice included).
-        emitter_pdf_area: ``(scene, hit, ref_point) -> pdf`` of ``sample_emitter``
-            having produced the emitting point ``hit`` (for MIS).
+        sample_emitter: ``(scene, u[4], ref_point, selection) -> EmitterSample``: one
+            point on all the emitters together (the light chosen by ``selection``:
+            "power", "uniform" or "area"), pdf in the area measure, light choice
+            included.
+        emitter_pdf_area: ``(scene, hit, ref_point, selection) -> pdf`` of
+            ``sample_emitter`` having produced the emitting point ``hit`` (for MIS).
         spawn: ``(scene, point, normal, direction) -> origin`` of a ray leaving a
             surface point, offset against self-intersection as the scene requires.
         total_area: ``(scene) -> A`` of all surfaces.

@@ -228,7 +228,8 @@ def _chunk(
     )
     out = jax.lax.while_loop(cond, body, carry)
     _, _, _, _, stats, counts, busy, iterations = out
-    occupancy = busy.astype(jnp.float32) / jnp.maximum(iterations * lanes, 1)
+    slots = jnp.maximum(iterations * lanes, 1).astype(jnp.float32)
+    occupancy = busy.astype(jnp.float32) / slots
     return stats, counts, occupancy
 
 

@@ -678,7 +678,7 @@ def test_gltf_strips_and_fans_keep_the_winding():
 
 
 def test_other_formats_go_through_trimesh(tmp_path):
-    """An STL (read by trimesh) has geometry but no colours: refused, naming the file."""
+    """An STL (read by trimesh) has geometry but no colours: refused, naming it."""
     import trimesh
 
     path = tmp_path / "box.stl"

@@ -1,0 +1,89 @@
+"""Shared test configuration: JAX settings and the ``seed`` fixture.
+
+JAX stays in float32 (as users run the estimators; x64 is never enabled globally, a
+test that needs float64 says so and uses ``jax.enable_x64`` locally) and implicit rank
+promotion raises, so a broadcasting slip in library code fails loudly.
+
+Seeds.  Every test that draws random numbers takes the ``seed`` fixture, a uint32
+derived from a *base seed* and the test's node id, so two tests never share their
+random numbers (their outcomes are independent, and the suite's false-positive rate is
+``1 - prod(1 - alpha_i)``) and a test keeps its seed when others are added.
+
+* default: the base seed is fixed (``DEFAULT_BASE_SEED``): runs are repeatable.
+* ``MCRENDER_TEST_SEED=random``: a fresh base seed is drawn for the session; it is
+  printed in the report header, logged, and every test's seed is recorded as a
+  ``seed`` user property (it appears in ``--junitxml`` reports) and printed into the
+  captured output of a failing test, so a nightly run can replay a failure and
+  compare its observed failure rate with the stated alphas.
+* ``MCRENDER_TEST_SEED=<integer>``: that base seed (to replay a nightly run).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import zlib
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", False)
+jax.config.update("jax_numpy_rank_promotion", "raise")
+
+DEFAULT_BASE_SEED = 20_240_611
+
+_log = logging.getLogger("mcrender.tests")
+
+
+def _base_seed() -> tuple[int, str]:
+    value = os.environ.get("MCRENDER_TEST_SEED", "").strip().lower()
+    if value in ("", "fixed"):
+        return DEFAULT_BASE_SEED, "fixed"
+    if value == "random":
+        return secrets.randbits(32), "random"
+    try:
+        return int(value, 0) % 2**32, "given"
+    except ValueError:
+        raise pytest.UsageError(
+            f"MCRENDER_TEST_SEED must be 'random', 'fixed' or an integer, got {value!r}"
+        ) from None
+
+
+BASE_SEED, SEED_MODE = _base_seed()
+
+
+def derive_seed(name: str) -> int:
+    """The uint32 seed of the test (or sub-case) called ``name`` under BASE_SEED."""
+    return zlib.crc32(f"{BASE_SEED}:{name}".encode()) & 0xFFFFFFFF
+
+
+def pytest_report_header(config):
+    del config
+    return (
+        f"mcrender test seed: base {BASE_SEED} ({SEED_MODE}); replay with "
+        f"MCRENDER_TEST_SEED={BASE_SEED}"
+    )
+
+
+def pytest_sessionstart(session):
+    del session
+    _log.warning("mcrender test base seed %d (%s)", BASE_SEED, SEED_MODE)
+
+
+@pytest.fixture(scope="session")
+def seed_for():
+    """``seed_for(name)``: the seed of a named sub-case, shared by the tests that use
+    the same name (e.g. a positive test and its negative control on the same runs)."""
+    return derive_seed
+
+
+@pytest.fixture
+def seed(request, record_property) -> int:
+    """A uint32 seed for this test: fixed by default, random under
+    ``MCRENDER_TEST_SEED=random`` (see the module docstring)."""
+    value = derive_seed(request.node.nodeid)
+    record_property("seed", value)
+    record_property("base_seed", BASE_SEED)
+    print(f"[seed] {request.node.nodeid}: {value} (base {BASE_SEED}, {SEED_MODE})")
+    return value
