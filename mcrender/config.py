@@ -138,9 +138,14 @@ class EstimatorConfig:
     max_survival: float = 0.95
     light_selection: str = "power"
 
-    def options(self):
-        from mcrender.estimators import path
+    emitter_weight: float = 0.0  # area: P(vertex j < k drawn on a light)
+    last_emitter_weight: float = 1.0  # area: P(last vertex drawn on a light)
 
+    def options(self):
+        from mcrender.estimators import area, path
+
+        if self.estimator == "area":
+            return area.AreaOptions(light_selection=self.light_selection)
         return path.PathOptions(
             direction_sampling=self.direction_sampling,
             nee=self.nee,
@@ -148,6 +153,20 @@ class EstimatorConfig:
             mis=self.mis,
             light_selection=self.light_selection,
         )
+
+    def build(self):
+        """(estimator, traced params) for this configuration."""
+        from mcrender.estimators import area, path, registry
+
+        options = self.options()
+        estimator = registry.build(self.estimator, **vars(options))
+        if self.estimator == "area":
+            params = area.AreaParams.make(
+                self.policy(), self.emitter_weight, self.last_emitter_weight
+            )
+        else:
+            params = path.PathParams(self.policy())
+        return estimator, params
 
     def policy(self):
         from mcrender import termination as t
@@ -166,6 +185,8 @@ class EstimatorConfig:
     @property
     def label(self) -> str:
         opts = self.options().label
+        if self.estimator == "area":
+            opts += f"(w={self.emitter_weight:g},w_last={self.last_emitter_weight:g})"
         if self.termination == "fixed":
             return f"{opts} N={self.depth}"
         if self.termination == "roulette":
@@ -378,6 +399,8 @@ def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]
 
 _ESTIMATOR_KEYS = {
     "light_selection",
+    "emitter_weight",
+    "last_emitter_weight",
     "estimator",
     "direction_sampling",
     "nee",
@@ -440,6 +463,20 @@ def _estimator(c: _Checker, key: str, name: str, v: dict, path) -> EstimatorConf
         start_depth=c.integer(v.get("start_depth", 0), g + "start_depth", 0),
         max_survival=c.number(v.get("max_survival", 0.95), g + "max_survival"),
     )
+    if name == "area":
+        for k in ("direction_sampling", "nee", "mis", "scoring"):
+            if k in v:
+                c.fail(g + k, "does not apply to the area (per-term) estimator")
+        for k in ("emitter_weight", "last_emitter_weight"):
+            if k in v:
+                w = c.number(v[k], g + k)
+                if not 0.0 <= w <= 1.0:
+                    c.fail(g + k, f"must lie in [0, 1], got {w:g}")
+                cfg = replace(cfg, **{k: w})
+    else:
+        for k in ("emitter_weight", "last_emitter_weight"):
+            if k in v:
+                c.fail(g + k, "applies to estimator = 'area' only")
     if cfg.mis != "none" and not cfg.nee:
         c.fail(g + "mis", "needs nee = true (MIS weights NEE against BSDF sampling)")
     if termination == "fixed":

@@ -25,7 +25,6 @@ import numpy as np
 
 import mcrender
 from mcrender.config import ConfigError, ExperimentConfig
-from mcrender.estimators import path, registry
 from mcrender.scenes import SceneError, analytic
 from mcrender.stats import harness, moments, tests
 from mcrender.types import Ray
@@ -105,8 +104,7 @@ def run_experiment(
         reference = _luminance(analytic.radiance(scene, in_cap))
         ref_terms = analytic.terms(scene, cfg.record_depth, in_cap)
         for est_cfg in cfg.estimators:
-            estimator = registry.build(est_cfg.estimator, **vars(est_cfg.options()))
-            params = path.PathParams(est_cfg.policy())
+            estimator, params = est_cfg.build()
             result = harness.run(
                 estimator,
                 scene,
@@ -161,8 +159,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples) -> None:
     cam = _camera(cfg, scene_cfg, loaded)
     for est_cfg in cfg.estimators:
         options = est_cfg.options()
-        estimator = registry.build(est_cfg.estimator, **vars(options))
-        params = path.PathParams(est_cfg.policy())
+        estimator, params = est_cfg.build()
         image = render(
             estimator,
             loaded.scene,
@@ -323,6 +320,10 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
 def _variant(est_cfg) -> str:
     """The estimator configuration without its swept number (q or N): a plot series."""
     label = est_cfg.options().label
+    if est_cfg.estimator == "area":
+        label += (
+            f"(w={est_cfg.emitter_weight:g},w_last={est_cfg.last_emitter_weight:g})"
+        )
     if est_cfg.termination == "fixed":
         return f"{label} fixed depth"
     if est_cfg.termination == "roulette":
@@ -335,7 +336,11 @@ def _theory(scene, est_cfg, in_cap) -> dict:
     keys = ("variance_theory", "rays_theory", "path_length_theory",
             "finite_variance_theory", "efficiency_rays_theory")  # fmt: skip
     empty = dict.fromkeys(keys)
-    if est_cfg.mis != "none" or not isinstance(scene, analytic.SphereScene):
+    if (
+        est_cfg.estimator != "path"
+        or est_cfg.mis != "none"
+        or not isinstance(scene, analytic.SphereScene)
+    ):
         return empty
     if est_cfg.termination == "throughput" and est_cfg.direction_sampling != "cosine":
         return empty

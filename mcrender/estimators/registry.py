@@ -5,11 +5,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from mcrender.estimators import path
+from mcrender.estimators import area, path
 from mcrender.types import Estimator
 
 _BUILDERS: dict[str, tuple[type, Callable[[Any], Estimator]]] = {
     "path": (path.PathOptions, path.build),
+    "area": (area.AreaOptions, area.build),
 }
 
 

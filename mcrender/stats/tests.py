@@ -112,6 +112,17 @@ def _method(exact: np.ndarray, name: str) -> str:
     return name
 
 
+#: Samples whose standard deviation is below this fraction of their mean differ only
+#: by float32 rounding (about 8 ulps): the estimator is deterministic, "exact".
+EXACT_SPREAD = 1e-6
+
+
+def _negligible(var, mean):
+    """Variance zero, or at the float32 rounding level of the samples."""
+    with np.errstate(invalid="ignore"):
+        return (var == 0) | (var <= (EXACT_SPREAD * np.abs(mean)) ** 2)
+
+
 def mean_test(
     m: Moments,
     reference: Any,
@@ -124,7 +135,9 @@ def mean_test(
 
     Two-sided one-sample Student t-test with ``n - 1`` degrees of freedom and the
     matching confidence interval at level ``1 - alpha``.  Where the sample variance
-    is zero (every sample equal, ``n >= 2``) the estimator is reported ``exact``: the
+    is zero, or the samples differ only by float32 rounding (standard deviation below
+    :data:`EXACT_SPREAD` times the mean; ``n >= 2``), the estimator is reported
+    ``exact``: the
     test rejects iff ``|mean - reference| > atol + rtol * |reference|``, with
     p-value 0.0 or 1.0, statistic ``±inf`` or 0 and a degenerate interval at the
     mean (never NaN).  Entries with ``n < 2`` give NaN statistics and never reject.
@@ -145,7 +158,7 @@ def mean_test(
     n = h.count
     var = variance(h)
     se = stderr(h)
-    exact = (n >= 2) & (var == 0)
+    exact = (n >= 2) & _negligible(var, h.mean)
     diff = h.mean - ref
     dof = n - 1
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -214,7 +227,12 @@ def welch_test(
         t = diff / se
         p = 2.0 * _st.t.sf(np.abs(t), dof)
         half = _st.t.isf(alpha / 2.0, dof) * se
-    exact = (a.count >= 2) & (b.count >= 2) & (va == 0) & (vb == 0)
+    exact = (
+        (a.count >= 2)
+        & (b.count >= 2)
+        & _negligible(va, a.mean)
+        & _negligible(vb, b.mean)
+    )
     scale = np.maximum(np.abs(a.mean), np.abs(b.mean))
     close = np.abs(diff) <= atol + rtol * scale
     t = np.where(exact, np.where(close, 0.0, np.copysign(np.inf, diff)), t)
