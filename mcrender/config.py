@@ -85,6 +85,7 @@ class SceneConfig:
     path: str = ""  # mesh: built-in scene name, file or folder
     width: int | None = None  # mesh: image resolution (default: the scene camera's)
     height: int | None = None
+    pixel: tuple[int, int] | None = None  # mesh: one pixel (row, col) as the query
 
     @property
     def is_mesh(self) -> bool:
@@ -111,7 +112,8 @@ class SceneConfig:
     @property
     def label(self) -> str:
         if self.is_mesh:
-            return Path(self.path).name or self.path
+            name = Path(self.path).name or self.path
+            return name + ("" if self.pixel is None else f" pixel{list(self.pixel)}")
         albedo = "/".join(f"{a:g}" for a in self.albedo)
         if self.type == "cap":
             return f"cap(rho={albedo}, a={self.area_fraction:g})"
@@ -299,7 +301,7 @@ def _axis(value) -> list:
 # --- scenes -------------------------------------------------------------------
 
 _SCENE_KEYS = {"type", "radius", "albedo", "emission", "area_fraction", "center"}
-_MESH_KEYS = {"type", "path", "width", "height"}
+_MESH_KEYS = {"type", "path", "width", "height", "pixel"}
 
 
 def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
@@ -369,7 +371,13 @@ def _mesh_table(c: _Checker, table: dict, key: str) -> SceneConfig:
     for k in ("width", "height"):
         if k in table:
             size[k] = c.integer(table[k], f"{key}.{k}", 1)
-    return SceneConfig(type="mesh", path=spec, **size)
+    pixel = None
+    if "pixel" in table:
+        value = table["pixel"]
+        if not isinstance(value, list) or len(value) != 2:
+            c.fail(f"{key}.pixel", f"must be [row, column], got {value!r}")
+        pixel = tuple(c.integer(v, f"{key}.pixel", 0) for v in value)
+    return SceneConfig(type="mesh", path=spec, pixel=pixel, **size)
 
 
 def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]]:

@@ -25,6 +25,7 @@ import numpy as np
 
 import mcrender
 from mcrender.config import ConfigError, ExperimentConfig
+from mcrender.estimators import area as area_estimator
 from mcrender.scenes import SceneError, analytic
 from mcrender.stats import harness, moments, tests
 from mcrender.types import Ray
@@ -93,22 +94,46 @@ def run_experiment(
     per_bounce: list[dict] = []
     images: list[dict] = []
     for scene_cfg in cfg.scenes:
-        if scene_cfg.is_mesh:
+        if scene_cfg.is_mesh and scene_cfg.pixel is None:
             _run_images(cfg, scene_cfg, rows, images, on_samples)
             continue
-        try:
-            scene = scene_cfg.build()
-        except SceneError as err:
-            raise ConfigError(cfg.source, "scene", str(err)) from None
-        in_cap = analytic.first_point_in_cap(scene, ray)
-        reference = _luminance(analytic.radiance(scene, in_cap))
-        ref_terms = analytic.terms(scene, cfg.record_depth, in_cap)
+        if scene_cfg.is_mesh:
+            # one pixel's centre ray as the query; no closed form to test against
+            try:
+                loaded = scene_cfg.load()
+            except SceneError as err:
+                raise ConfigError(cfg.source, "scene.path", str(err)) from None
+            scene = loaded.scene
+            cam = _camera(cfg, scene_cfg, loaded)
+            row_i, col_i = scene_cfg.pixel
+            if not (0 <= row_i < cam.height and 0 <= col_i < cam.width):
+                raise ConfigError(
+                    cfg.source,
+                    "scene.pixel",
+                    f"{scene_cfg.pixel} is outside the {cam.width}x{cam.height} image",
+                )
+            from mcrender.scenes import camera as camera_lib
+
+            pixel_ray = camera_lib.ray(
+                cam, row_i * cam.width + col_i, np.array([0.5, 0.5], np.float32)
+            )
+            query = Ray(np.asarray(pixel_ray.origin), np.asarray(pixel_ray.direction))
+            reference = ref_terms = in_cap = None
+        else:
+            try:
+                scene = scene_cfg.build()
+            except SceneError as err:
+                raise ConfigError(cfg.source, "scene", str(err)) from None
+            query = ray
+            in_cap = analytic.first_point_in_cap(scene, ray)
+            reference = _luminance(analytic.radiance(scene, in_cap))
+            ref_terms = analytic.terms(scene, cfg.record_depth, in_cap)
         for est_cfg in cfg.estimators:
             estimator, params = est_cfg.build()
             result = harness.run(
                 estimator,
                 scene,
-                ray,
+                query,
                 params,
                 cfg.samples,
                 seed=cfg.seed,
@@ -246,14 +271,15 @@ def _select(m: moments.Moments, index) -> moments.Moments:
 
 def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, alpha):
     est = _select(result.estimate, (0, Y))
-    test = tests.mean_test(est, reference, alpha=alpha)
+    known = reference is not None
+    test = tests.mean_test(est, reference if known else est.mean, alpha=alpha)
     variance = float(moments.variance(est))
     rays = float(result.rays.mean[0])
     seconds = result.seconds / result.n
     diag = tests.diagnose(est)
-    expected_bias = 0.0
+    expected_bias = 0.0 if known else None
     expected = test
-    if est_cfg.termination == "fixed":
+    if known and est_cfg.termination == "fixed":
         expected_bias = _luminance(
             analytic.truncation_bias(scene, est_cfg.depth, in_cap)
         )
@@ -283,12 +309,14 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         "variance": variance,
         "variance_stderr": float(moments.variance_stderr(est)),
         "reference": reference,
-        "bias": float(est.mean) - reference,
+        "bias": float(est.mean) - reference if known else None,
         "expected_bias": expected_bias,
-        "p_value": float(test.p_value),
-        "reject": bool(test.reject),
-        "p_value_expected": float(expected.p_value),
-        "verdict": _verdict(est_cfg, test, expected, diag),
+        "p_value": float(test.p_value) if known else None,
+        "reject": bool(test.reject) if known else False,
+        "p_value_expected": float(expected.p_value) if known else None,
+        "verdict": _verdict(est_cfg, test, expected, diag)
+        if known
+        else "no closed form" + ("" if diag.reliable else " (!)"),
         "exact": bool(test.exact),
         "rays_per_sample": rays,
         "path_length": float(result.path_length.mean[0]),
@@ -311,10 +339,26 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         "mean": np.asarray(pb.mean, float).tolist(),
         "stderr": np.asarray(moments.stderr(pb), float).tolist(),
         "variance": np.asarray(moments.variance(pb), float).tolist(),
-        "reference": [_luminance(r) for r in ref_terms],
+        "reference": None if ref_terms is None else [_luminance(r) for r in ref_terms],
+        "cost": [_term_cost(est_cfg, k) for k in range(cfg.record_depth)],
+        "variant": _variant(est_cfg),
+        "scene_label": scene_cfg.label,
         "last_row_is_tail": True,
     }
     return row, bounce
+
+
+def _term_cost(est_cfg, k: int) -> float:
+    """Rays an estimator traces to obtain term L_k (per-k efficiency of the study).
+
+    Area estimator: the query ray and k visibility rays.  Path estimator: the walk up
+    to vertex k (1 + k rays), with NEE the k-th term comes from the shadow ray at
+    vertex k - 1 (1 + (k - 1) + k rays)."""
+    if est_cfg.estimator == "area":
+        return float(area_estimator.term_cost(k))
+    if est_cfg.nee and k > 0:
+        return float(2 * k)
+    return float(1 + k)
 
 
 def _variant(est_cfg) -> str:
