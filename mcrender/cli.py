@@ -349,6 +349,10 @@ def _run(args) -> int:
             plotted = plots.variance_vs_q(
                 result.rows, result.theory_curves, tmp / "variance_vs_q", title=title
             )
+        elif cfg.plot == "per-term":
+            plotted = plots.per_term(
+                result.rows, result.per_bounce, tmp / "per_term", title=title
+            )
         elif cfg.plot == "bias-vs-depth":
             plotted = plots.bias_vs_depth(
                 result.rows, tmp / "bias_vs_depth", title=title

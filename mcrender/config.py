@@ -62,7 +62,7 @@ __all__ = [
 
 SCENE_TYPES = ("furnace", "cap", "mesh")
 TERMINATIONS = ("fixed", "roulette", "throughput")
-PLOT_KINDS = ("mean-ci", "variance-vs-q", "bias-vs-depth", "none")
+PLOT_KINDS = ("mean-ci", "variance-vs-q", "bias-vs-depth", "per-term", "none")
 
 
 class ConfigError(ValueError):

@@ -339,13 +339,35 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         "mean": np.asarray(pb.mean, float).tolist(),
         "stderr": np.asarray(moments.stderr(pb), float).tolist(),
         "variance": np.asarray(moments.variance(pb), float).tolist(),
-        "reference": None if ref_terms is None else [_luminance(r) for r in ref_terms],
+        "reference": None
+        if ref_terms is None
+        else _bounce_reference(scene, est_cfg, cfg.record_depth, in_cap),
         "cost": [_term_cost(est_cfg, k) for k in range(cfg.record_depth)],
         "variant": _variant(est_cfg),
         "scene_label": scene_cfg.label,
         "last_row_is_tail": True,
     }
     return row, bounce
+
+
+def _bounce_reference(scene, est_cfg, rows: int, in_cap: bool) -> list[float]:
+    """Closed form of each per-depth row: L_k, zero beyond a truncation depth N, and
+    the last row Σ_{k >= rows-1} L_k up to N (luminance)."""
+    last = est_cfg.depth if est_cfg.termination == "fixed" else None
+    out = []
+    for k in range(rows - 1):
+        out.append(
+            0.0
+            if last is not None and k > last
+            else _luminance(analytic.term(scene, k, in_cap))
+        )
+    tail = analytic.tail(scene, rows - 1, in_cap)
+    if last is not None:
+        tail = (
+            tail - analytic.tail(scene, last + 1, in_cap) if last >= rows - 1 else 0.0
+        )
+    out.append(_luminance(tail))
+    return out
 
 
 def _term_cost(est_cfg, k: int) -> float:

@@ -81,16 +81,33 @@ def _selection_index(selection: str) -> int:
         ) from None
 
 
+def _components(a):
+    return a[:, 0], a[:, 1], a[:, 2]
+
+
 def _hits(scene: TriangleScene, origin, direction):
-    """Möller–Trumbore against every triangle: (t [T], b1 [T], b2 [T], ok [T])."""
-    pvec = jnp.cross(direction[None, :], scene.e2)
-    det = dot(scene.e1, pvec)
+    """Möller–Trumbore against every triangle: (t [T], b1 [T], b2 [T], ok [T]).
+
+    Written per component (structure of arrays): every intermediate is a [T] array
+    (a [rays, T] array under ``vmap``) and no op reduces over a length-3 axis.
+    """
+    e1x, e1y, e1z = _components(scene.e1)
+    e2x, e2y, e2z = _components(scene.e2)
+    vx, vy, vz = _components(scene.v0)
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    dx, dy, dz = direction[0], direction[1], direction[2]
+    px = dy * e2z - dz * e2y
+    py = dz * e2x - dx * e2z
+    pz = dx * e2y - dy * e2x
+    det = e1x * px + e1y * py + e1z * pz
     inv_det = 1.0 / jnp.where(det != 0.0, det, 1.0)
-    tvec = origin[None, :] - scene.v0
-    b1 = dot(tvec, pvec) * inv_det
-    qvec = jnp.cross(tvec, scene.e1)
-    b2 = dot(direction[None, :], qvec) * inv_det
-    t = dot(scene.e2, qvec) * inv_det
+    tx, ty, tz = ox - vx, oy - vy, oz - vz
+    b1 = (tx * px + ty * py + tz * pz) * inv_det
+    qx = ty * e1z - tz * e1y
+    qy = tz * e1x - tx * e1z
+    qz = tx * e1y - ty * e1x
+    b2 = (dx * qx + dy * qy + dz * qz) * inv_det
+    t = (e2x * qx + e2y * qy + e2z * qz) * inv_det
     ok = (
         (det != 0.0)
         & (b1 >= -_BARY_EPS)
@@ -101,15 +118,25 @@ def _hits(scene: TriangleScene, origin, direction):
     return t, b1, b2, ok
 
 
+def _nearest(t):
+    """(min t, lowest index reaching it): two plain reductions, not a variadic one."""
+    t_min = jnp.min(t)
+    idx = jnp.arange(t.shape[0], dtype=jnp.int32)
+    return t_min, jnp.min(jnp.where(t == t_min, idx, t.shape[0] - 1))
+
+
+def _take(a, prim):
+    return jnp.take(a, prim, axis=0, mode="clip")
+
+
 def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
     """First triangle hit along ``ray``, ignoring triangle ``skip`` (the origin's)."""
     t, _, _, ok = _hits(scene, ray.origin, ray.direction)
     ok = ok & (jnp.arange(t.shape[0]) != skip)
     t = jnp.where(ok, t, jnp.inf)
-    prim = jnp.argmin(t).astype(jnp.int32)
-    t_hit = t[prim]
+    t_hit, prim = _nearest(t)
     valid = jnp.isfinite(t_hit)
-    n = scene.normal[prim]
+    n = _take(scene.normal, prim)
     front = dot(n, ray.direction) < 0.0
     point = ray.origin + jnp.where(valid, t_hit, 0.0) * ray.direction
     # One-sided materials: the back of a surface is black (neither reflects nor emits).
@@ -119,8 +146,8 @@ def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
         t=jnp.where(valid, t_hit, 0.0),
         point=point,
         normal=jnp.where(front, n, -n),
-        albedo=jnp.where(lit, scene.albedo[prim], 0.0),
-        emission=jnp.where(lit, scene.emission[prim], 0.0),
+        albedo=jnp.where(lit, _take(scene.albedo, prim), 0.0),
+        emission=jnp.where(lit, _take(scene.emission, prim), 0.0),
         prim=jnp.where(valid, prim, -1),
     )
 
