@@ -374,9 +374,12 @@ def _run(args) -> int:
 
 
 def _write_image(path: Path, image, row: dict, cfg) -> None:
-    """EXR (RGB, variance, stderr, settings as attributes) and a PNG preview."""
+    """EXR (RGB, variance, stderr, rays per sample; settings as attributes), a PNG
+    preview, and heat maps of the variance and of the rays spent per pixel."""
+    import numpy as np
+
     from mcrender import __version__
-    from mcrender.io import exr, images
+    from mcrender.io import exr, images, plots
 
     attributes = {
         "mcrender_version": __version__,
@@ -386,14 +389,22 @@ def _write_image(path: Path, image, row: dict, cfg) -> None:
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
-    exr.write_exr(
-        path,
-        image.rgb,
-        variance=image.variance,
-        stderr=image.stderr,
-        attributes=attributes,
-    )
+    exr.write_exr(path, image.rgb, variance=image.variance, stderr=image.stderr,
+                  extra={"rays_per_sample": image.rays_map.astype(np.float32)},
+                  attributes=attributes)  # fmt: skip
     images.write_png_preview(path.with_suffix(".png"), image.rgb)
+    y_variance = image.variance @ np.array([0.2126, 0.7152, 0.0722])
+    plots.heat_map(
+        y_variance,
+        path.with_suffix(".variance.png"),
+        "per-sample variance of the pixel luminance (log scale)",
+        log=True,
+    )
+    plots.heat_map(
+        image.rays_map,
+        path.with_suffix(".rays.png"),
+        "rays per sample in each pixel (where the policy spends rays)",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

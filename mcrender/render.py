@@ -26,6 +26,7 @@ class Image(NamedTuple):
     rays_per_sample: float
     path_length: float
     result: harness.RunResult
+    rays_map: np.ndarray  # [H, W] mean rays per sample of each pixel
 
     @property
     def paths_per_second(self) -> float:
@@ -71,4 +72,5 @@ def render(
         rays_per_sample=float(rays.mean),
         path_length=float(length.mean),
         result=result,
+        rays_map=np.asarray(result.rays.mean).reshape(height, width),
     )

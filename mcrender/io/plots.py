@@ -408,3 +408,26 @@ def per_term(
         grid[0][2].legend(handles, labels, fontsize=7, loc="lower left")
     fig.suptitle(title or "per-term sum against the direct estimate of L")
     return _save(fig, stem)
+
+
+def heat_map(values, path: str | Path, title: str, log: bool = False) -> None:
+    """A per-pixel quantity as a colour map with its colour bar (row 0 at the top)."""
+    from matplotlib.colors import LogNorm
+
+    values = np.asarray(values, np.float64)
+    fig, ax = plt.subplots(figsize=(5.2, 4.4), layout="constrained")
+    norm = None
+    if log:
+        positive = values[values > 0]
+        if positive.size:
+            norm = LogNorm(
+                vmin=max(positive.min(), positive.max() * 1e-6), vmax=positive.max()
+            )
+        values = np.where(values > 0, values, np.nan)
+    im = ax.imshow(values, cmap="magma", norm=norm, interpolation="nearest")
+    fig.colorbar(im, ax=ax, shrink=0.9)
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
