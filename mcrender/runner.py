@@ -364,7 +364,9 @@ def _bounce_reference(scene, est_cfg, rows: int, in_cap: bool) -> list[float]:
     tail = analytic.tail(scene, rows - 1, in_cap)
     if last is not None:
         tail = (
-            tail - analytic.tail(scene, last + 1, in_cap) if last >= rows - 1 else 0.0
+            tail - analytic.tail(scene, last + 1, in_cap)
+            if last >= rows - 1
+            else np.zeros(3)
         )
     out.append(_luminance(tail))
     return out
