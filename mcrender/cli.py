@@ -143,6 +143,41 @@ def _parser() -> argparse.ArgumentParser:
         "--exposure", type=float, default=0.0, help="preview exposure in stops"
     )
     render.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
+    test = sub.add_parser(
+        "test",
+        help="test every configuration of a config for bias (exit 1 if one fails)",
+        description="Run a config on its analytic scenes and test each estimator "
+        "against the closed form: unbiased estimators must not be rejected, "
+        "truncated ones must show their predicted bias. Exit status 0 when every "
+        "test passes, 1 otherwise.",
+    )
+    test.add_argument("config", help="a TOML config file or an embedded config name")
+    test.add_argument("--samples", type=_positive_int, default=None)
+    test.add_argument("--seed", type=_seed, default=None)
+    test.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
+    compare = sub.add_parser(
+        "compare",
+        help="test whether two EXR images agree within their error bars",
+        description="Per-pixel or per-block z-tests of two images (or an image and "
+        "a reference without error bars), with Holm (family-wise) or "
+        "Benjamini-Hochberg (false discovery rate) correction. Writes the p-value "
+        "map and histogram; exit 0 when the images agree, 1 when they differ.",
+    )
+    compare.add_argument("image", type=Path, help="EXR with stderr.R/G/B channels")
+    compare.add_argument(
+        "reference", type=Path, help="EXR to compare with (its stderr channels if any)"
+    )
+    compare.add_argument(
+        "--block",
+        type=_positive_int,
+        default=1,
+        help="test blocks of BxB pixels (default 1: every pixel)",
+    )
+    compare.add_argument("--alpha", type=float, default=1e-3)
+    compare.add_argument("--correction", choices=("holm", "bh"), default="holm")
+    compare.add_argument("--out", "-o", type=Path, default=Path("runs/compare"))
     return parser
 
 
@@ -373,6 +408,93 @@ def _run(args) -> int:
     return 0
 
 
+def _test(args) -> int:
+    from tqdm import tqdm
+
+    from mcrender import runner
+
+    cfg = _load_config(args.config).with_overrides(args.samples, args.seed)
+    with tqdm(total=runner.total_samples(cfg), unit="sample", unit_scale=True,
+              disable=args.quiet or None, desc=cfg.name, file=sys.stderr,
+              leave=False) as bar:  # fmt: skip
+        result = runner.run_experiment(cfg, on_samples=bar.update)
+    failures = 0
+    tested = 0
+    for row in result.rows:
+        if row.get("reference") is None:
+            continue
+        tested += 1
+        if row["termination"] == "fixed":
+            ok = not row["verdict"].startswith("BIAS NOT AS PREDICTED")
+        else:
+            ok = not row["reject"]
+        failures += not ok
+        mark = "PASS" if ok else "FAIL"
+        print(
+            f"{mark}  {row['label']:<60} {row['mean']:.6g} ± {row['stderr']:.2g}  "
+            f"exact {row['reference'] + (row['expected_bias'] or 0):.6g}  "
+            f"p = {row['p_value']:.3g}  {row['verdict']}"
+        )
+    alpha = result.metadata["alpha"]
+    print(f"\n{tested - failures} passed, {failures} failed")
+    print(
+        f"family-wise false-positive rate of this run: alpha = {alpha:g} (Sidak "
+        f"split, {result.metadata['alpha_per_row']:.3g} per test)"
+    )
+    if tested == 0:
+        print("no configuration has a closed form to test against", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return 1 if failures else 0
+
+
+def _compare(args) -> int:
+    import numpy as np
+
+    from mcrender.io import exr, plots, results
+    from mcrender.stats import image_tests
+
+    a = exr.read_exr(args.image)
+    b = exr.read_exr(args.reference)
+    if a.stderr is None:
+        raise _BadInput(
+            f"{args.image}: no stderr.R/G/B channels (render it with "
+            "mcrender, or give it as the reference)"
+        )
+    if not 0.0 < args.alpha < 1.0:
+        raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
+    try:
+        test = image_tests.compare_images(
+            a.rgb,
+            a.stderr,
+            b.rgb,
+            b.stderr,
+            block=args.block,
+            alpha=args.alpha,
+            correction=args.correction,
+        )
+    except ValueError as err:
+        raise _BadInput(str(err)) from None
+    with results.atomic_directory(args.out) as tmp:
+        plots.heat_map(
+            -np.log10(np.maximum(test.p_values, 1e-300)),
+            tmp / "p_value_map.png",
+            "-log10 p per block (bright: disagree)",
+        )
+        plots.p_value_histogram(
+            test.p_values, tmp / "p_value_histogram.png", test.summary()
+        )
+        results.write_json(tmp / "results.json", {
+            "image": str(args.image), "reference": str(args.reference),
+            "block": test.block, "alpha": test.alpha, "correction": test.correction,
+            "reject": test.reject, "rejected_blocks": int(test.rejected.sum()),
+            "blocks": int(test.p_values.size), "ks_statistic": test.ks_statistic,
+            "ks_p_value": test.ks_p_value,
+        })  # fmt: skip
+    print(test.summary())
+    print(f"wrote p_value_map.png, p_value_histogram.png, results.json to {args.out}/")
+    return 1 if test.reject else 0
+
+
 def _write_image(path: Path, image, row: dict, cfg) -> None:
     """EXR (RGB, variance, stderr, rays per sample; settings as attributes), a PNG
     preview, and heat maps of the variance and of the rays spent per pixel."""
@@ -410,6 +532,7 @@ def _write_image(path: Path, image, row: dict, cfg) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from mcrender.config import ConfigError
+    from mcrender.io.exr import ImageError
     from mcrender.scenes import SceneError
 
     try:
@@ -417,10 +540,14 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args)
         if args.command == "render":
             return _render(args)
+        if args.command == "test":
+            return _test(args)
+        if args.command == "compare":
+            return _compare(args)
     except _BadInput as err:
         print(f"mcrender: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (ConfigError, SceneError) as err:
+    except (ConfigError, SceneError, ImageError) as err:
         print(f"mcrender: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

@@ -431,3 +431,18 @@ def heat_map(values, path: str | Path, title: str, log: bool = False) -> None:
     ax.set_yticks([])
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def p_value_histogram(p_values, path: str | Path, title: str) -> None:
+    """Histogram of p-values: flat under the null, a pile near 0 where biased."""
+    p = np.asarray(p_values, np.float64).ravel()
+    fig, ax = plt.subplots(figsize=(6.0, 3.8), layout="constrained")
+    bins = np.linspace(0.0, 1.0, 21)
+    ax.hist(p, bins=bins, color="tab:blue", alpha=0.8)
+    ax.axhline(p.size / 20, color="k", ls="--", lw=1, label="uniform (null)")
+    ax.set_xlabel("p-value")
+    ax.set_ylabel("blocks")
+    ax.set_title(title, fontsize=7, wrap=True)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

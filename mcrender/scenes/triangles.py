@@ -81,21 +81,40 @@ def _selection_index(selection: str) -> int:
         ) from None
 
 
+_LAYOUT = {"intersect": "dense", "occluded": "dense", "unroll": 4, "kernel": "mt"}
+
+
 def _components(a):
     return a[:, 0], a[:, 1], a[:, 2]
 
 
-def _hits(scene: TriangleScene, origin, direction):
-    """Möller–Trumbore against every triangle: (t [T], b1 [T], b2 [T], ok [T]).
+def _planes(scene: TriangleScene):
+    """[12, T] precomputed rows (Havel & Herout 2010): n0 = e1 x e2 and
+    d0 = n0 . v0, then n1 = (e2 x n0) / |n0|^2, d1 = -n1 . v0 and
+    n2 = (n0 x e1) / |n0|^2, d2 = -n2 . v0, so that for a ray o + t d:
+    det = d . n0, t = (d0 - o . n0) / det, and with P = det o + (d0 - o . n0) d,
+    b1 = (P . n1 + det d1) / det, b2 = (P . n2 + det d2) / det."""
+    v0, e1, e2 = scene.v0, scene.e1, scene.e2
+    n0 = jnp.cross(e1, e2)
+    inv = 1.0 / jnp.sum(n0 * n0, axis=-1, keepdims=True)
+    n1 = jnp.cross(e2, n0) * inv
+    n2 = jnp.cross(n0, e1) * inv
+    d0 = jnp.sum(n0 * v0, axis=-1)
+    d1 = -jnp.sum(n1 * v0, axis=-1)
+    d2 = -jnp.sum(n2 * v0, axis=-1)
+    return jnp.concatenate([n0.T, d0[None], n1.T, d1[None], n2.T, d2[None]], axis=0)
 
-    Written per component (structure of arrays): every intermediate is a [T] array
-    (a [rays, T] array under ``vmap``) and no op reduces over a length-3 axis.
-    """
-    e1x, e1y, e1z = _components(scene.e1)
-    e2x, e2y, e2z = _components(scene.e2)
-    vx, vy, vz = _components(scene.v0)
-    ox, oy, oz = origin[0], origin[1], origin[2]
-    dx, dy, dz = direction[0], direction[1], direction[2]
+
+def _mt_table(scene: TriangleScene):
+    return jnp.concatenate([scene.v0.T, scene.e1.T, scene.e2.T], axis=0)
+
+
+def _mt_rows(c, o, d):
+    """Möller–Trumbore on component rows c = (v0, e1, e2) (each [..] per component):
+    (t, b1, b2, det != 0)."""
+    vx, vy, vz, e1x, e1y, e1z, e2x, e2y, e2z = (c[i] for i in range(9))
+    ox, oy, oz = o
+    dx, dy, dz = d
     px = dy * e2z - dz * e2y
     py = dz * e2x - dx * e2z
     pz = dx * e2y - dy * e2x
@@ -108,21 +127,168 @@ def _hits(scene: TriangleScene, origin, direction):
     qz = tx * e1y - ty * e1x
     b2 = (dx * qx + dy * qy + dz * qz) * inv_det
     t = (e2x * qx + e2y * qy + e2z * qz) * inv_det
-    ok = (
-        (det != 0.0)
+    return t, b1, b2, det != 0.0
+
+
+def _hh_rows(c, o, d):
+    ox, oy, oz = o
+    dx, dy, dz = d
+    det = dx * c[0] + dy * c[1] + dz * c[2]
+    tt = c[3] - (ox * c[0] + oy * c[1] + oz * c[2])
+    px, py, pz = det * ox + tt * dx, det * oy + tt * dy, det * oz + tt * dz
+    u = px * c[4] + py * c[5] + pz * c[6] + det * c[7]
+    v = px * c[8] + py * c[9] + pz * c[10] + det * c[11]
+    inv_det = 1.0 / jnp.where(det != 0.0, det, 1.0)
+    return tt * inv_det, u * inv_det, v * inv_det, det != 0.0
+
+
+def _table(scene):
+    return _planes(scene) if _LAYOUT["kernel"] == "hh" else _mt_table(scene)
+
+
+def _rows(c, o, d):
+    if _LAYOUT["kernel"] == "hh":
+        return _hh_rows(c, o, d)
+    return _mt_rows(c, o, d)
+
+
+def _inside(t, b1, b2, nonzero):
+    return (
+        nonzero
         & (b1 >= -_BARY_EPS)
         & (b2 >= -_BARY_EPS)
         & (b1 + b2 <= 1.0 + _BARY_EPS)
         & (t > 0.0)
     )
-    return t, b1, b2, ok
 
 
-def _nearest(t):
-    """(min t, lowest index reaching it): two plain reductions, not a variadic one."""
-    t_min = jnp.min(t)
+def _hits(scene: TriangleScene, origin, direction):
+    """Möller–Trumbore against every triangle: (t [T], b1 [T], b2 [T], ok [T]).
+
+    Written per component (structure of arrays): every intermediate is a [T] array
+    (a [rays, T] array under ``vmap``) and no op reduces over a length-3 axis.
+    """
+    o = (origin[0], origin[1], origin[2])
+    d = (direction[0], direction[1], direction[2])
+    t, b1, b2, nonzero = _rows(_table(scene), o, d)
+    return t, b1, b2, _inside(t, b1, b2, nonzero)
+
+
+def _nearest_dense(scene, origin, direction, skip):
+    t, _, _, ok = _hits(scene, origin, direction)
     idx = jnp.arange(t.shape[0], dtype=jnp.int32)
+    t = jnp.where(ok & (idx != skip), t, jnp.inf)
+    t_min = jnp.min(t)
     return t_min, jnp.min(jnp.where(t == t_min, idx, t.shape[0] - 1))
+
+
+def _nearest_scan(scene, origin, direction, skip):
+    table = _table(scene)
+    o = (origin[0], origin[1], origin[2])
+    d = (direction[0], direction[1], direction[2])
+
+    def body(i, carry):
+        t_best, prim = carry
+        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
+        t, b1, b2, nonzero = _rows(c, o, d)
+        closer = _inside(t, b1, b2, nonzero) & (t < t_best) & (i != skip)
+        return jnp.where(closer, t, t_best), jnp.where(closer, i, prim)
+
+    init = (jnp.float32(jnp.inf), jnp.int32(0))
+    return jax.lax.fori_loop(0, table.shape[1], body, init, unroll=_LAYOUT["unroll"])
+
+
+def _nearest_scan_barrier(scene, origin, direction, skip):
+    table = _table(scene)
+    o = (origin[0], origin[1], origin[2])
+    d = (direction[0], direction[1], direction[2])
+
+    def body(i, carry):
+        t_best, prim = carry
+        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
+        t, b1, b2, nonzero = _rows(c, o, d)
+        t = jnp.where(_inside(t, b1, b2, nonzero) & (i != skip), t, jnp.inf)
+        t = jax.lax.optimization_barrier(t)
+        closer = t < t_best
+        return jnp.where(closer, t, t_best), jnp.where(closer, i, prim)
+
+    init = (jnp.float32(jnp.inf), jnp.int32(0))
+    return jax.lax.fori_loop(0, table.shape[1], body, init, unroll=_LAYOUT["unroll"])
+
+
+def _nearest_scan_2pass(scene, origin, direction, skip):
+    table = _table(scene)
+    o = (origin[0], origin[1], origin[2])
+    d = (direction[0], direction[1], direction[2])
+
+    def t_of(i):
+        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
+        t, b1, b2, nonzero = _rows(c, o, d)
+        return jnp.where(_inside(t, b1, b2, nonzero) & (i != skip), t, jnp.inf)
+
+    n = table.shape[1]
+    t_best = jax.lax.fori_loop(
+        0,
+        n,
+        lambda i, tb: jnp.minimum(tb, t_of(i)),
+        jnp.float32(jnp.inf),
+        unroll=_LAYOUT["unroll"],
+    )
+    prim = jax.lax.fori_loop(
+        0,
+        n,
+        lambda i, p: jnp.where((t_of(i) == t_best) & (i < p), i, p),
+        jnp.int32(n - 1),
+        unroll=_LAYOUT["unroll"],
+    )
+    return t_best, prim
+
+
+def _nearest_scan_key(scene, origin, direction, skip):
+    table = _table(scene)
+    o = (origin[0], origin[1], origin[2])
+    d = (direction[0], direction[1], direction[2])
+    n = table.shape[1]
+    bits = max(1, (n - 1).bit_length())
+    mask = jnp.int32((1 << bits) - 1)
+    miss = jnp.int32(0x7F800000)
+
+    def body(i, key):
+        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
+        t, b1, b2, nonzero = _rows(c, o, d)
+        k = (jax.lax.bitcast_convert_type(t, jnp.int32) & ~mask) | i
+        ok = _inside(t, b1, b2, nonzero) & (i != skip)
+        return jnp.minimum(key, jnp.where(ok, k, miss))
+
+    key = jax.lax.fori_loop(0, n, body, miss, unroll=_LAYOUT["unroll"])
+    prim = key & mask
+    c = jnp.take(table, prim, axis=1, mode="clip")
+    t, _, _, _ = _rows(c, o, d)
+    return jnp.where(key < miss, t, jnp.inf), jnp.where(key < miss, prim, 0)
+
+
+def _occluded_dense(scene, p, direction, t_max, skip_p, skip_q):
+    t, _, _, ok = _hits(scene, p, direction)
+    idx = jnp.arange(t.shape[0])
+    ok = ok & (idx != skip_p) & (idx != skip_q)
+    return jnp.any(ok & (t > scene.eps_offset) & (t < t_max))
+
+
+def _occluded_scan(scene, p, direction, t_max, skip_p, skip_q):
+    table = _table(scene)
+    o = (p[0], p[1], p[2])
+    d = (direction[0], direction[1], direction[2])
+    eps = scene.eps_offset
+
+    def body(i, blocked):
+        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
+        t, b1, b2, nonzero = _rows(c, o, d)
+        hit = _inside(t, b1, b2, nonzero) & (t > eps) & (t < t_max)
+        return blocked | (hit & (i != skip_p) & (i != skip_q))
+
+    return jax.lax.fori_loop(
+        0, table.shape[1], body, jnp.bool_(False), unroll=_LAYOUT["unroll"]
+    )
 
 
 def _take(a, prim):
@@ -131,10 +297,14 @@ def _take(a, prim):
 
 def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
     """First triangle hit along ``ray``, ignoring triangle ``skip`` (the origin's)."""
-    t, _, _, ok = _hits(scene, ray.origin, ray.direction)
-    ok = ok & (jnp.arange(t.shape[0]) != skip)
-    t = jnp.where(ok, t, jnp.inf)
-    t_hit, prim = _nearest(t)
+    nearest = {
+        "scan": _nearest_scan,
+        "dense": _nearest_dense,
+        "barrier": _nearest_scan_barrier,
+        "2pass": _nearest_scan_2pass,
+        "key": _nearest_scan_key,
+    }[_LAYOUT["intersect"]]
+    t_hit, prim = nearest(scene, ray.origin, ray.direction, skip)
     valid = jnp.isfinite(t_hit)
     n = _take(scene.normal, prim)
     front = dot(n, ray.direction) < 0.0
@@ -157,11 +327,8 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     d = q - p
     dist = jnp.sqrt(dot(d, d))
     direction = d / jnp.where(dist > 0.0, dist, 1.0)
-    t, _, _, ok = _hits(scene, p, direction)
-    idx = jnp.arange(t.shape[0])
-    ok = ok & (idx != skip_p) & (idx != skip_q)
-    eps = scene.eps_offset
-    return jnp.any(ok & (t > eps) & (t < dist - 2.0 * eps))
+    test = _occluded_scan if _LAYOUT["occluded"] == "scan" else _occluded_dense
+    return test(scene, p, direction, dist - 2.0 * scene.eps_offset, skip_p, skip_q)
 
 
 # --- scene operations -------------------------------------------------------------
