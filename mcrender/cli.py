@@ -267,13 +267,10 @@ def _render(args) -> int:
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
-    exr.write_exr(
-        out,
-        image.rgb,
-        variance=image.variance,
-        stderr=image.stderr,
-        attributes=attributes,
-    )
+    exr.write_exr(out, image.rgb, variance=image.variance, stderr=image.stderr,
+                  extra={"rays_per_sample": image.rays_map.astype("float32"),
+                         "stderr.Y": image.stderr_y.astype("float32")},
+                  attributes=attributes)  # fmt: skip
     preview = out.with_suffix(".png")
     images.write_png_preview(preview, image.rgb, exposure=args.exposure)
     mean = image.rgb.reshape(-1, 3).mean(axis=0)
@@ -464,14 +461,10 @@ def _compare(args) -> int:
         raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
     try:
         test = image_tests.compare_images(
-            a.rgb,
-            a.stderr,
-            b.rgb,
-            b.stderr,
-            block=args.block,
-            alpha=args.alpha,
-            correction=args.correction,
-        )
+            a.rgb, a.stderr, b.rgb, b.stderr, block=args.block, alpha=args.alpha,
+            correction=args.correction, stderr_y_a=a.channels.get("stderr.Y"),
+            stderr_y_b=b.channels.get("stderr.Y"),
+        )  # fmt: skip
     except ValueError as err:
         raise _BadInput(str(err)) from None
     with results.atomic_directory(args.out) as tmp:
@@ -512,7 +505,8 @@ def _write_image(path: Path, image, row: dict, cfg) -> None:
         "rays_per_sample": float(image.rays_per_sample),
     }
     exr.write_exr(path, image.rgb, variance=image.variance, stderr=image.stderr,
-                  extra={"rays_per_sample": image.rays_map.astype(np.float32)},
+                  extra={"rays_per_sample": image.rays_map.astype(np.float32),
+                         "stderr.Y": image.stderr_y.astype(np.float32)},
                   attributes=attributes)  # fmt: skip
     images.write_png_preview(path.with_suffix(".png"), image.rgb)
     y_variance = image.variance @ np.array([0.2126, 0.7152, 0.0722])

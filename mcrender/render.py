@@ -27,6 +27,7 @@ class Image(NamedTuple):
     path_length: float
     result: harness.RunResult
     rays_map: np.ndarray  # [H, W] mean rays per sample of each pixel
+    stderr_y: np.ndarray  # [H, W] standard error of the pixel luminance
 
     @property
     def paths_per_second(self) -> float:
@@ -73,4 +74,9 @@ def render(
         path_length=float(length.mean),
         result=result,
         rays_map=np.asarray(result.rays.mean).reshape(height, width),
+        stderr_y=np.asarray(
+            moments.stderr(
+                moments.Moments(*(np.asarray(f)[:, 3] for f in result.estimate))
+            )
+        ).reshape(height, width),
     )

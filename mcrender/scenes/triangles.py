@@ -81,7 +81,10 @@ def _selection_index(selection: str) -> int:
         ) from None
 
 
-_LAYOUT = {"intersect": "dense", "occluded": "dense", "unroll": 4, "kernel": "mt"}
+_LAYOUT = {
+    "intersect": "dense", "occluded": "dense", "unroll": 4, "kernel": "mt", "unroll_occ": 4,
+    "block": 64,
+}
 
 
 def _components(a):
@@ -142,14 +145,36 @@ def _hh_rows(c, o, d):
     return tt * inv_det, u * inv_det, v * inv_det, det != 0.0
 
 
+def _planes2(scene: TriangleScene):
+    v0, e1, e2 = scene.v0, scene.e1, scene.e2
+    n0 = jnp.cross(e1, e2)
+    inv = 1.0 / jnp.sum(n0 * n0, axis=-1, keepdims=True)
+    n1 = jnp.cross(e2, n0) * inv
+    n2 = jnp.cross(n0, e1) * inv
+    return jnp.concatenate([v0.T, n0.T, n1.T, n2.T], axis=0)
+
+
+def _hh2_rows(c, o, d):
+    ox, oy, oz = o
+    dx, dy, dz = d
+    rx, ry, rz = ox - c[0], oy - c[1], oz - c[2]
+    det = dx * c[3] + dy * c[4] + dz * c[5]
+    tt = -(rx * c[3] + ry * c[4] + rz * c[5])
+    px, py, pz = det * rx + tt * dx, det * ry + tt * dy, det * rz + tt * dz
+    u = px * c[6] + py * c[7] + pz * c[8]
+    v = px * c[9] + py * c[10] + pz * c[11]
+    inv_det = 1.0 / jnp.where(det != 0.0, det, 1.0)
+    return tt * inv_det, u * inv_det, v * inv_det, det != 0.0
+
+
 def _table(scene):
-    return _planes(scene) if _LAYOUT["kernel"] == "hh" else _mt_table(scene)
+    k = _LAYOUT["kernel"]
+    return {"hh": _planes, "hh2": _planes2, "mt": _mt_table}[k](scene)
 
 
 def _rows(c, o, d):
-    if _LAYOUT["kernel"] == "hh":
-        return _hh_rows(c, o, d)
-    return _mt_rows(c, o, d)
+    k = _LAYOUT["kernel"]
+    return {"hh": _hh_rows, "hh2": _hh2_rows, "mt": _mt_rows}[k](c, o, d)
 
 
 def _inside(t, b1, b2, nonzero):
@@ -267,6 +292,45 @@ def _nearest_scan_key(scene, origin, direction, skip):
     return jnp.where(key < miss, t, jnp.inf), jnp.where(key < miss, prim, 0)
 
 
+def _nearest_blocked(scene, origin, direction, skip):
+    table = _planes2(scene)
+    n = table.shape[1]
+    block = min(_LAYOUT["block"], n)
+    nb = -(-n // block)
+    pad = nb * block - n
+    if pad:
+        table = jnp.pad(table, ((0, 0), (0, pad)))  # n0 = 0: det = 0, never hit
+    bits = max(1, (block - 1).bit_length())
+    mask = jnp.int32((1 << bits) - 1)
+    miss = jnp.int32(0x7F800000)
+    o = (origin[0], origin[1], origin[2])
+    d = (direction[0], direction[1], direction[2])
+
+    def block_body(b, carry):
+        t_best, prim = carry
+        base = b * block
+
+        def body(j, key):
+            i = base + j
+            c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
+            t, b1, b2, nonzero = _hh2_rows(c, o, d)
+            k = (jax.lax.bitcast_convert_type(t, jnp.int32) & ~mask) | j
+            ok = _inside(t, b1, b2, nonzero) & (i != skip)
+            return jnp.minimum(key, jnp.where(ok, k, miss))
+
+        key = jax.lax.fori_loop(0, block, body, miss, unroll=min(block, _LAYOUT["unroll"]))
+        i = base + (key & mask)
+        c = jnp.take(table, i, axis=1, mode="clip")
+        t, _, _, _ = _hh2_rows(c, o, d)
+        closer = (key < miss) & (t < t_best)
+        return jnp.where(closer, t, t_best), jnp.where(closer, i, prim)
+
+    init = (jnp.float32(jnp.inf), jnp.int32(0))
+    if nb == 1:
+        return block_body(0, init)
+    return jax.lax.fori_loop(0, nb, block_body, init)
+
+
 def _occluded_dense(scene, p, direction, t_max, skip_p, skip_q):
     t, _, _, ok = _hits(scene, p, direction)
     idx = jnp.arange(t.shape[0])
@@ -291,6 +355,38 @@ def _occluded_scan(scene, p, direction, t_max, skip_p, skip_q):
     )
 
 
+def _occluded_nodiv(scene, p, direction, t_max, skip_p, skip_q):
+    table = _planes2(scene)
+    ox, oy, oz = p[0], p[1], p[2]
+    dx, dy, dz = direction[0], direction[1], direction[2]
+    eps = scene.eps_offset
+
+    def body(i, blocked):
+        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
+        rx, ry, rz = ox - c[0], oy - c[1], oz - c[2]
+        det = dx * c[3] + dy * c[4] + dz * c[5]
+        sign = jnp.where(det < 0.0, -1.0, 1.0)
+        a = jnp.abs(det)
+        tt = -(rx * c[3] + ry * c[4] + rz * c[5])
+        px, py, pz = det * rx + tt * dx, det * ry + tt * dy, det * rz + tt * dz
+        u = (px * c[6] + py * c[7] + pz * c[8]) * sign
+        v = (px * c[9] + py * c[10] + pz * c[11]) * sign
+        ts = tt * sign
+        hit = (
+            (a > 0.0)
+            & (u >= -_BARY_EPS * a)
+            & (v >= -_BARY_EPS * a)
+            & (u + v <= (1.0 + _BARY_EPS) * a)
+            & (ts > eps * a)
+            & (ts < t_max * a)
+        )
+        return blocked | (hit & (i != skip_p) & (i != skip_q))
+
+    return jax.lax.fori_loop(
+        0, table.shape[1], body, jnp.bool_(False), unroll=_LAYOUT["unroll_occ"]
+    )
+
+
 def _take(a, prim):
     return jnp.take(a, prim, axis=0, mode="clip")
 
@@ -303,6 +399,7 @@ def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
         "barrier": _nearest_scan_barrier,
         "2pass": _nearest_scan_2pass,
         "key": _nearest_scan_key,
+        "blocked": _nearest_blocked,
     }[_LAYOUT["intersect"]]
     t_hit, prim = nearest(scene, ray.origin, ray.direction, skip)
     valid = jnp.isfinite(t_hit)
@@ -327,7 +424,11 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     d = q - p
     dist = jnp.sqrt(dot(d, d))
     direction = d / jnp.where(dist > 0.0, dist, 1.0)
-    test = _occluded_scan if _LAYOUT["occluded"] == "scan" else _occluded_dense
+    test = {
+        "scan": _occluded_scan,
+        "dense": _occluded_dense,
+        "nodiv": _occluded_nodiv,
+    }[_LAYOUT["occluded"]]
     return test(scene, p, direction, dist - 2.0 * scene.eps_offset, skip_p, skip_q)
 
 
