@@ -24,8 +24,9 @@ def test_same_expectation_agrees_and_bias_is_caught():
     )
     assert not same.reject and same.ks_p_value > 1e-4
     biased = b.copy()
-    biased[10:20, 10:20] += 0.05  # a 5-sigma bias on a 10x10 patch
-    diff = image_tests.compare_images(a, se, biased, se, alpha=1e-3)
+    biased[10:20, 10:20] += 0.07  # a 6.6-sigma bias on a 10x10 patch
+    diff = image_tests.compare_images(a, se, biased, se, alpha=1e-3, stderr_y_a=se_y,
+                                      stderr_y_b=se_y)
     assert diff.reject and diff.rejected[10:20, 10:20].mean() > 0.5
     assert not diff.rejected[30:, 30:].any()
     # a small bias everywhere: no single pixel, but 8x8 blocks see it
