@@ -396,7 +396,8 @@ def _run(args) -> int:
         f"\nbias test: t-test of the mean against the exact L, family-wise alpha = "
         f"{alpha:g} over {len(result.rows)} rows (per row "
         f"{result.metadata['alpha_per_row']:.3g}); '(!)' marks a variance estimate "
-        "flagged unreliable (heavy tail)."
+        "flagged unreliable (heavy tail): its t-test cannot be trusted, the row is "
+        "not testable at this sample count."
     )
     written = ["config.toml", "results.json", "results.csv"] + [p.name for p in plotted]
     if result.images:
@@ -416,24 +417,31 @@ def _test(args) -> int:
               leave=False) as bar:  # fmt: skip
         result = runner.run_experiment(cfg, on_samples=bar.update)
     failures = 0
+    untestable_rows = 0
     tested = 0
     for row in result.rows:
         if row.get("reference") is None:
             continue
         tested += 1
+        untestable = row["verdict"].startswith("NOT TESTABLE")
         if row["termination"] == "fixed":
             ok = not row["verdict"].startswith("BIAS NOT AS PREDICTED")
         else:
-            ok = not row["reject"]
-        failures += not ok
-        mark = "PASS" if ok else "FAIL"
+            ok = not row["reject"] and not untestable
+        failures += not ok and not untestable
+        untestable_rows += untestable
+        mark = "UNTESTABLE" if untestable else ("PASS" if ok else "FAIL")
         print(
             f"{mark}  {row['label']:<60} {row['mean']:.6g} ± {row['stderr']:.2g}  "
             f"exact {row['reference'] + (row['expected_bias'] or 0):.6g}  "
             f"p = {row['p_value']:.3g}  {row['verdict']}"
         )
     alpha = result.metadata["alpha"]
-    print(f"\n{tested - failures} passed, {failures} failed")
+    passed = tested - failures - untestable_rows
+    print(
+        f"\n{passed} passed, {failures} failed, {untestable_rows} not testable "
+        "(heavy tail or infinite variance: never counted as passed)"
+    )
     print(
         f"family-wise false-positive rate of this run: alpha = {alpha:g} (Sidak "
         f"split, {result.metadata['alpha_per_row']:.3g} per test)"
@@ -441,7 +449,7 @@ def _test(args) -> int:
     if tested == 0:
         print("no configuration has a closed form to test against", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return 1 if failures else 0
+    return 1 if failures or untestable_rows else 0
 
 
 def _compare(args) -> int:

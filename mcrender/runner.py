@@ -311,6 +311,7 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         "reference": reference,
         "bias": float(est.mean) - reference if known else None,
         "expected_bias": expected_bias,
+        "detectable_bias": _detectable_bias(est, alpha),
         "p_value": float(test.p_value) if known else None,
         "reject": bool(test.reject) if known else False,
         "p_value_expected": float(expected.p_value) if known else None,
@@ -332,6 +333,16 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         "variant": _variant(est_cfg),
     }
     row.update(_theory(scene, est_cfg, in_cap))
+    if row.get("finite_variance_theory") is False:
+        row["reliable"] = False
+        row["diagnostics"] = "; ".join(
+            filter(
+                None,
+                ["the closed form says the variance is infinite", row["diagnostics"]],
+            )
+        )
+        if est_cfg.termination != "fixed":
+            row["verdict"] = "NOT TESTABLE at this budget (!)"
     pb = _select(result.per_bounce, (0, slice(None), Y))
     bounce = {
         "label": row["label"],
@@ -442,10 +453,19 @@ def _verdict(est_cfg, test, expected, diag) -> str:
             return "BIAS NOT AS PREDICTED" + exact
         seen = "biased as predicted" if test.reject else "bias too small to see"
         return seen + exact
-    verdict = ("BIASED" if test.reject else "no bias detected") + exact
-    if not diag.reliable:
-        verdict += " (!)"
-    return verdict
+    if not diag.reliable and not test.exact:
+        # heavy tail: the t-test's error rates do not hold (DESIGN.md §3, §5)
+        return "NOT TESTABLE at this budget (!)"
+    return ("BIASED" if test.reject else "no bias detected") + exact
+
+
+def _detectable_bias(est, alpha: float, power: float = 0.8) -> float:
+    """Smallest |bias| the t-test detects with probability ``power`` at level alpha:
+    (z_{1-alpha/2} + z_power) x standard error (normal approximation)."""
+    from scipy.stats import norm
+
+    z = norm.isf(alpha / 2.0) + norm.ppf(power)
+    return float(z * moments.stderr(est))
 
 
 def _float(x) -> float | None:

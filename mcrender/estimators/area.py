@@ -42,6 +42,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mcrender import termination
 from mcrender.geometry import dot
@@ -89,8 +90,11 @@ class AreaParams(NamedTuple):
     def make(cls, policy, emitter_weight=0.0, last_emitter_weight=1.0):
         for name, w in (("emitter_weight", emitter_weight),
                         ("last_emitter_weight", last_emitter_weight)):  # fmt: skip
-            if isinstance(w, int | float) and not 0.0 <= w <= 1.0:
-                raise ValueError(f"{name} must lie in [0, 1], got {w!r}")
+            if isinstance(w, jax.core.Tracer):
+                continue  # traced: cannot be inspected here
+            value = np.float32(np.asarray(w, np.float64))
+            if np.ndim(w) != 0 or not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be a number in [0, 1], got {w!r}")
         return cls(
             policy,
             jnp.asarray(emitter_weight, jnp.float32),
