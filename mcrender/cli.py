@@ -269,7 +269,7 @@ def _render(args) -> int:
     }
     exr.write_exr(out, image.rgb, variance=image.variance, stderr=image.stderr,
                   extra={"rays_per_sample": image.rays_map.astype("float32"),
-                         "stderr.Y": image.stderr_y.astype("float32")},
+                         "luminance.stderr": image.stderr_y.astype("float32")},
                   attributes=attributes)  # fmt: skip
     preview = out.with_suffix(".png")
     images.write_png_preview(preview, image.rgb, exposure=args.exposure)
@@ -470,8 +470,8 @@ def _compare(args) -> int:
     try:
         test = image_tests.compare_images(
             a.rgb, a.stderr, b.rgb, b.stderr, block=args.block, alpha=args.alpha,
-            correction=args.correction, stderr_y_a=a.channels.get("stderr.Y"),
-            stderr_y_b=b.channels.get("stderr.Y"),
+            correction=args.correction, stderr_y_a=a.channels.get("luminance.stderr"),
+            stderr_y_b=b.channels.get("luminance.stderr"),
         )  # fmt: skip
     except ValueError as err:
         raise _BadInput(str(err)) from None
@@ -514,7 +514,7 @@ def _write_image(path: Path, image, row: dict, cfg) -> None:
     }
     exr.write_exr(path, image.rgb, variance=image.variance, stderr=image.stderr,
                   extra={"rays_per_sample": image.rays_map.astype(np.float32),
-                         "stderr.Y": image.stderr_y.astype(np.float32)},
+                         "luminance.stderr": image.stderr_y.astype(np.float32)},
                   attributes=attributes)  # fmt: skip
     images.write_png_preview(path.with_suffix(".png"), image.rgb)
     y_variance = image.variance @ np.array([0.2126, 0.7152, 0.0722])

@@ -48,8 +48,13 @@ def render(
     on_chunk: Callable[[int], None] | None = None,
     chunk: int = harness.DEFAULT_CHUNK,
     lanes: int = harness.DEFAULT_LANES,
+    record_depth: int = 1,
 ) -> Image:
-    """Render ``spp`` samples per pixel of camera ``cam`` (a :class:`Camera`)."""
+    """Render ``spp`` samples per pixel of camera ``cam`` (a :class:`Camera`).
+
+    ``record_depth`` > 1 keeps per-pixel statistics of each term L_k in
+    ``image.result.per_bounce`` ([pixels, K, 4]).
+    """
     width, height = cam.width, cam.height
     queries = Ray(
         np.zeros((width * height, 3), np.float32),
@@ -57,7 +62,7 @@ def render(
     )
     result = harness.run(
         through_camera(estimator, cam), scene, queries, params, spp, seed=seed,
-        record_depth=1, chunk=chunk, lanes=lanes, on_chunk=on_chunk,
+        record_depth=record_depth, chunk=chunk, lanes=lanes, on_chunk=on_chunk,
     )  # fmt: skip
     rgb_m = moments.Moments(*(np.asarray(f)[:, :3] for f in result.estimate))
     shape = (height, width, 3)

@@ -95,7 +95,7 @@ def run_experiment(
     images: list[dict] = []
     for scene_cfg in cfg.scenes:
         if scene_cfg.is_mesh and scene_cfg.pixel is None:
-            _run_images(cfg, scene_cfg, rows, images, on_samples)
+            _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce)
             continue
         if scene_cfg.is_mesh:
             # one pixel's centre ray as the query; no closed form to test against
@@ -173,7 +173,7 @@ def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
     return cam
 
 
-def _run_images(cfg, scene_cfg, rows, images, on_samples) -> None:
+def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
     """One image per estimator configuration on a triangle scene (no closed form)."""
     from mcrender.render import render
 
@@ -193,6 +193,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples) -> None:
             cfg.samples,
             seed=cfg.seed,
             on_chunk=on_samples,
+            record_depth=cfg.record_depth,
         )
         y_mean = image.rgb @ np.asarray(harness.LUMINANCE)
         y = moments.Moments(*(np.asarray(f)[:, Y] for f in image.result.estimate))
@@ -229,6 +230,22 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples) -> None:
         }  # fmt: skip
         rows.append(row)
         images.append({"name": name, "image": image, "row": row})
+        # whole-image statistics of each term: pixel means and variances averaged
+        pb = moments.Moments(*(np.asarray(f)[:, :, Y] for f in image.result.per_bounce))
+        pixels = pb.count.shape[0]
+        per_bounce.append({
+            "label": row["label"],
+            "k": list(range(cfg.record_depth)),
+            "mean": np.mean(pb.mean, axis=0).tolist(),
+            "stderr": (np.sqrt(np.sum(moments.variance(pb) / pb.count, axis=0))
+                       / pixels).tolist(),
+            "variance": np.mean(moments.variance(pb), axis=0).tolist(),
+            "reference": None,
+            "last_row_is_tail": True,
+            "cost": [_term_cost(est_cfg, k) for k in range(cfg.record_depth)],
+            "variant": _variant(est_cfg),
+            "scene_label": scene_cfg.label + " (whole image)",
+        })  # fmt: skip
 
 
 def _slug(text: str) -> str:

@@ -8,8 +8,70 @@ proportional to its emitted power, uniformly, or in proportion to its area, then
 point is drawn uniformly on it).  Host-side loading (trimesh, OBJ/MTL, PLY, glTF) lives
 in :mod:`mcrender.scenes.mesh`; this module only needs jax.
 
-Intersection is a dense test of each ray against every triangle (Möller–Trumbore), which
-suits the small scenes of the toolkit (up to a few thousand triangles).
+Intersection tests each ray against every triangle, which suits the small scenes of
+the toolkit (up to a few thousand triangles).
+
+Layout (what runs, and why)
+---------------------------
+
+Every function here is written for *one* ray and runs under ``vmap`` (lanes = rays).
+
+* **Per-triangle rows, derived lazily.**  :func:`_rows` turns the scene's ``v0``,
+  ``e1``, ``e2`` into a [12, T] table (structure of arrays): ``v0``, ``n0 = e1 x e2``,
+  ``n1 = (e2 x n0) / |n0|^2``, ``n2 = (n0 x e1) / |n0|^2`` (the precomputed form of
+  Möller–Trumbore of Havel & Herout 2010, evaluated relative to ``v0``).  With
+  ``r = o - v0``: ``det = d . n0``, ``t = -(r . n0) / det`` and, with
+  ``P = det r + (-(r . n0)) d``, ``b1 = (P . n1) / det``, ``b2 = (P . n2) / det`` --
+  the barycentrics of Möller–Trumbore, from 21 multiply-adds and one division.  The
+  table is computed inside the traced function from the existing fields (T-sized
+  work, hoisted out of the harness loop by XLA): ``TriangleScene`` has no new field
+  and ``mesh.from_arrays`` is unchanged.
+* **A loop over triangles, vectorised over rays.**  ``fori_loop`` over the table
+  (``_UNROLL`` triangles per iteration), so every op is an elementwise op on [rays]
+  vectors; no [rays, T] array is materialised and nothing reduces over a length-3
+  axis.
+* **One fused min carrying (t, prim).**  XLA:CPU splits a loop body with two
+  outputs (t and prim) into two fusions that each recompute the whole test, and runs
+  a variadic (t, index) reduction ~3x slower than a plain min.  So the nearest hit is
+  found with *one* int32 min over ``key = bits(t) with its low b bits replaced by the
+  triangle's index within its block`` (t > 0, so the int order of the bits is the
+  float order), then ``t`` is recomputed exactly (float32) for the winner.  Blocks
+  hold at most 64 triangles (b <= 6): within a block, two candidates whose t agree in
+  all but the last b mantissa bits (a relative 2^(b-23) <= 7.6e-6, far below
+  ``eps_offset``) are ordered by index; across blocks the exact t decides.  The
+  Cornell box (36 triangles) is one block.
+* **Visibility** is the same loop with a boolean OR as the carry.
+
+Measured (2-core Xeon, shared; jax 0.10.2 CPU; float32).  Micro-benchmark: 16,384
+rays from random points in the Cornell box, 20 calls under ``vmap`` in a
+``fori_loop``, median (best) of 7 interleaved runs, M rays/s:
+
+========================================================  ===========  ===========
+layout                                                    intersect    occluded
+========================================================  ===========  ===========
+original: [T, 3] vectors, ``jnp.cross``, reductions over  0.15-0.22    0.14
+the length-3 axis, ``argmin`` + gathers
+structure of arrays, dense [rays, T], ``argmin``          2.8          --
+same, one variadic (t, index) ``lax.reduce``              3.3          --
+same, ``min`` then ``min(where(t == t_min, index))``      5.5-9.9      9.1 (15)
+same, Havel–Herout rows / Baldwin–Weber rows (dense)      6.2 / 6.1    --
+same, T padded to 48, rows made contiguous                6.6-7.3      --
+loop over triangles, (t, prim) carry, unroll 4            7.5 (11)     19.4 (22)
+same + barrier on t (meant to stop the recomputation)     no gain      --
+two passes (exact t_min, then its index)                  no gain      --
+**loop, one int32 key min, exact t recomputed**, unr. 6   **16-20**    --
+same, fully unrolled (36)                                 0.55         25-30
+same, 16-triangle blocks (3 exact merges)                 6.1          --
+division-free visibility (sign-folded comparisons)        --           no gain
+========================================================  ===========  ===========
+
+Unrolling all 36 triangles of the (t, prim) form made XLA duplicate the select chains
+(0.01-0.56 M rays/s, 23-61 s of compilation).  End to end (Cornell box, 128x128,
+NEE, throughput roulette after depth 5; see ``benchmarks/README.md``): 0.03-0.05 M
+paths/s before, 0.18-0.27 after the structure of arrays and the two-reduction argmin,
+0.33-0.77 after the loop and the key min (the spread is the machine's load); the
+triangle operations are then ~20 % of a path step, the rest is the estimator and the
+harness.
 
 Epsilon policy (written down, tested):
 
@@ -28,6 +90,8 @@ Epsilon policy (written down, tested):
 
 References:
     T. Möller, B. Trumbore. Fast, Minimum Storage Ray/Triangle Intersection. JGT 1997.
+    V. Havel, A. Herout. Yet Faster Ray-Triangle Intersection (Using SSE4). IEEE TVCG
+    16(3), 2010.
 """
 
 from __future__ import annotations
@@ -37,7 +101,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mcrender.geometry import dot
 from mcrender.sampling import warps
 from mcrender.scenes import base
 from mcrender.types import EmitterSample, Hit, Ray
@@ -48,6 +111,12 @@ __all__ = ["TriangleScene", "LIGHT_SELECTION", "intersect", "occluded"]
 LIGHT_SELECTION = ("power", "uniform", "area")
 
 _BARY_EPS = 1e-6
+#: Triangles per iteration of the loops over triangles (a multiple of it is padded).
+_UNROLL = 6
+#: Most triangles per block of the key min (index bits <= 6).
+_BLOCK = 64
+#: Searches over at most this many CDF entries compare with all of them.
+_DENSE_PICK = 64
 
 
 class TriangleScene(NamedTuple):
@@ -81,310 +150,89 @@ def _selection_index(selection: str) -> int:
         ) from None
 
 
-_LAYOUT = {
-    "intersect": "dense", "occluded": "dense", "unroll": 4, "kernel": "mt", "unroll_occ": 4,
-    "block": 64,
-}
+def _dot3(a, b):
+    """Dot product over the last axis, written out (an elementwise op for XLA)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
-def _components(a):
-    return a[:, 0], a[:, 1], a[:, 2]
+# --- ray / triangle tests -----------------------------------------------------------
 
 
-def _planes(scene: TriangleScene):
-    """[12, T] precomputed rows (Havel & Herout 2010): n0 = e1 x e2 and
-    d0 = n0 . v0, then n1 = (e2 x n0) / |n0|^2, d1 = -n1 . v0 and
-    n2 = (n0 x e1) / |n0|^2, d2 = -n2 . v0, so that for a ray o + t d:
-    det = d . n0, t = (d0 - o . n0) / det, and with P = det o + (d0 - o . n0) d,
-    b1 = (P . n1 + det d1) / det, b2 = (P . n2 + det d2) / det."""
+def _rows(scene: TriangleScene, multiple: int = 1):
+    """[12, T'] per-triangle rows v0, n0, n1, n2 (see the module docstring), T padded
+    to a multiple of ``multiple`` with all-zero rows (det = 0: never hit)."""
     v0, e1, e2 = scene.v0, scene.e1, scene.e2
     n0 = jnp.cross(e1, e2)
     inv = 1.0 / jnp.sum(n0 * n0, axis=-1, keepdims=True)
     n1 = jnp.cross(e2, n0) * inv
     n2 = jnp.cross(n0, e1) * inv
-    d0 = jnp.sum(n0 * v0, axis=-1)
-    d1 = -jnp.sum(n1 * v0, axis=-1)
-    d2 = -jnp.sum(n2 * v0, axis=-1)
-    return jnp.concatenate([n0.T, d0[None], n1.T, d1[None], n2.T, d2[None]], axis=0)
+    rows = jnp.concatenate([v0.T, n0.T, n1.T, n2.T], axis=0)
+    pad = -rows.shape[1] % multiple
+    return jnp.pad(rows, ((0, 0), (0, pad))) if pad else rows
 
 
-def _mt_table(scene: TriangleScene):
-    return jnp.concatenate([scene.v0.T, scene.e1.T, scene.e2.T], axis=0)
-
-
-def _mt_rows(c, o, d):
-    """Möller–Trumbore on component rows c = (v0, e1, e2) (each [..] per component):
-    (t, b1, b2, det != 0)."""
-    vx, vy, vz, e1x, e1y, e1z, e2x, e2y, e2z = (c[i] for i in range(9))
-    ox, oy, oz = o
-    dx, dy, dz = d
-    px = dy * e2z - dz * e2y
-    py = dz * e2x - dx * e2z
-    pz = dx * e2y - dy * e2x
-    det = e1x * px + e1y * py + e1z * pz
-    inv_det = 1.0 / jnp.where(det != 0.0, det, 1.0)
-    tx, ty, tz = ox - vx, oy - vy, oz - vz
-    b1 = (tx * px + ty * py + tz * pz) * inv_det
-    qx = ty * e1z - tz * e1y
-    qy = tz * e1x - tx * e1z
-    qz = tx * e1y - ty * e1x
-    b2 = (dx * qx + dy * qy + dz * qz) * inv_det
-    t = (e2x * qx + e2y * qy + e2z * qz) * inv_det
-    return t, b1, b2, det != 0.0
-
-
-def _hh_rows(c, o, d):
-    ox, oy, oz = o
-    dx, dy, dz = d
-    det = dx * c[0] + dy * c[1] + dz * c[2]
-    tt = c[3] - (ox * c[0] + oy * c[1] + oz * c[2])
-    px, py, pz = det * ox + tt * dx, det * oy + tt * dy, det * oz + tt * dz
-    u = px * c[4] + py * c[5] + pz * c[6] + det * c[7]
-    v = px * c[8] + py * c[9] + pz * c[10] + det * c[11]
-    inv_det = 1.0 / jnp.where(det != 0.0, det, 1.0)
-    return tt * inv_det, u * inv_det, v * inv_det, det != 0.0
-
-
-def _planes2(scene: TriangleScene):
-    v0, e1, e2 = scene.v0, scene.e1, scene.e2
-    n0 = jnp.cross(e1, e2)
-    inv = 1.0 / jnp.sum(n0 * n0, axis=-1, keepdims=True)
-    n1 = jnp.cross(e2, n0) * inv
-    n2 = jnp.cross(n0, e1) * inv
-    return jnp.concatenate([v0.T, n0.T, n1.T, n2.T], axis=0)
-
-
-def _hh2_rows(c, o, d):
+def _test(c, o, d):
+    """(t, hit) of the ray (o, d) (component tuples) against the triangle(s) of rows
+    ``c`` (each row a scalar or an array): Möller–Trumbore's t and barycentric test."""
     ox, oy, oz = o
     dx, dy, dz = d
     rx, ry, rz = ox - c[0], oy - c[1], oz - c[2]
     det = dx * c[3] + dy * c[4] + dz * c[5]
     tt = -(rx * c[3] + ry * c[4] + rz * c[5])
     px, py, pz = det * rx + tt * dx, det * ry + tt * dy, det * rz + tt * dz
-    u = px * c[6] + py * c[7] + pz * c[8]
-    v = px * c[9] + py * c[10] + pz * c[11]
     inv_det = 1.0 / jnp.where(det != 0.0, det, 1.0)
-    return tt * inv_det, u * inv_det, v * inv_det, det != 0.0
-
-
-def _table(scene):
-    k = _LAYOUT["kernel"]
-    return {"hh": _planes, "hh2": _planes2, "mt": _mt_table}[k](scene)
-
-
-def _rows(c, o, d):
-    k = _LAYOUT["kernel"]
-    return {"hh": _hh_rows, "hh2": _hh2_rows, "mt": _mt_rows}[k](c, o, d)
-
-
-def _inside(t, b1, b2, nonzero):
-    return (
-        nonzero
+    t = tt * inv_det
+    b1 = (px * c[6] + py * c[7] + pz * c[8]) * inv_det
+    b2 = (px * c[9] + py * c[10] + pz * c[11]) * inv_det
+    hit = (
+        (det != 0.0)
         & (b1 >= -_BARY_EPS)
         & (b2 >= -_BARY_EPS)
         & (b1 + b2 <= 1.0 + _BARY_EPS)
         & (t > 0.0)
     )
+    return t, hit
 
 
-def _hits(scene: TriangleScene, origin, direction):
-    """Möller–Trumbore against every triangle: (t [T], b1 [T], b2 [T], ok [T]).
-
-    Written per component (structure of arrays): every intermediate is a [T] array
-    (a [rays, T] array under ``vmap``) and no op reduces over a length-3 axis.
-    """
-    o = (origin[0], origin[1], origin[2])
-    d = (direction[0], direction[1], direction[2])
-    t, b1, b2, nonzero = _rows(_table(scene), o, d)
-    return t, b1, b2, _inside(t, b1, b2, nonzero)
+def _xyz(v):
+    return v[0], v[1], v[2]
 
 
-def _nearest_dense(scene, origin, direction, skip):
-    t, _, _, ok = _hits(scene, origin, direction)
-    idx = jnp.arange(t.shape[0], dtype=jnp.int32)
-    t = jnp.where(ok & (idx != skip), t, jnp.inf)
-    t_min = jnp.min(t)
-    return t_min, jnp.min(jnp.where(t == t_min, idx, t.shape[0] - 1))
+_MISS = 0x7F800000  # bits of +inf: above the key of every finite t > 0
 
 
-def _nearest_scan(scene, origin, direction, skip):
-    table = _table(scene)
-    o = (origin[0], origin[1], origin[2])
-    d = (direction[0], direction[1], direction[2])
-
-    def body(i, carry):
-        t_best, prim = carry
-        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
-        t, b1, b2, nonzero = _rows(c, o, d)
-        closer = _inside(t, b1, b2, nonzero) & (t < t_best) & (i != skip)
-        return jnp.where(closer, t, t_best), jnp.where(closer, i, prim)
-
-    init = (jnp.float32(jnp.inf), jnp.int32(0))
-    return jax.lax.fori_loop(0, table.shape[1], body, init, unroll=_LAYOUT["unroll"])
-
-
-def _nearest_scan_barrier(scene, origin, direction, skip):
-    table = _table(scene)
-    o = (origin[0], origin[1], origin[2])
-    d = (direction[0], direction[1], direction[2])
-
-    def body(i, carry):
-        t_best, prim = carry
-        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
-        t, b1, b2, nonzero = _rows(c, o, d)
-        t = jnp.where(_inside(t, b1, b2, nonzero) & (i != skip), t, jnp.inf)
-        t = jax.lax.optimization_barrier(t)
-        closer = t < t_best
-        return jnp.where(closer, t, t_best), jnp.where(closer, i, prim)
-
-    init = (jnp.float32(jnp.inf), jnp.int32(0))
-    return jax.lax.fori_loop(0, table.shape[1], body, init, unroll=_LAYOUT["unroll"])
-
-
-def _nearest_scan_2pass(scene, origin, direction, skip):
-    table = _table(scene)
-    o = (origin[0], origin[1], origin[2])
-    d = (direction[0], direction[1], direction[2])
-
-    def t_of(i):
-        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
-        t, b1, b2, nonzero = _rows(c, o, d)
-        return jnp.where(_inside(t, b1, b2, nonzero) & (i != skip), t, jnp.inf)
-
-    n = table.shape[1]
-    t_best = jax.lax.fori_loop(
-        0,
-        n,
-        lambda i, tb: jnp.minimum(tb, t_of(i)),
-        jnp.float32(jnp.inf),
-        unroll=_LAYOUT["unroll"],
-    )
-    prim = jax.lax.fori_loop(
-        0,
-        n,
-        lambda i, p: jnp.where((t_of(i) == t_best) & (i < p), i, p),
-        jnp.int32(n - 1),
-        unroll=_LAYOUT["unroll"],
-    )
-    return t_best, prim
-
-
-def _nearest_scan_key(scene, origin, direction, skip):
-    table = _table(scene)
-    o = (origin[0], origin[1], origin[2])
-    d = (direction[0], direction[1], direction[2])
-    n = table.shape[1]
-    bits = max(1, (n - 1).bit_length())
-    mask = jnp.int32((1 << bits) - 1)
-    miss = jnp.int32(0x7F800000)
-
-    def body(i, key):
-        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
-        t, b1, b2, nonzero = _rows(c, o, d)
-        k = (jax.lax.bitcast_convert_type(t, jnp.int32) & ~mask) | i
-        ok = _inside(t, b1, b2, nonzero) & (i != skip)
-        return jnp.minimum(key, jnp.where(ok, k, miss))
-
-    key = jax.lax.fori_loop(0, n, body, miss, unroll=_LAYOUT["unroll"])
-    prim = key & mask
-    c = jnp.take(table, prim, axis=1, mode="clip")
-    t, _, _, _ = _rows(c, o, d)
-    return jnp.where(key < miss, t, jnp.inf), jnp.where(key < miss, prim, 0)
-
-
-def _nearest_blocked(scene, origin, direction, skip):
-    table = _planes2(scene)
-    n = table.shape[1]
-    block = min(_LAYOUT["block"], n)
-    nb = -(-n // block)
-    pad = nb * block - n
-    if pad:
-        table = jnp.pad(table, ((0, 0), (0, pad)))  # n0 = 0: det = 0, never hit
+def _nearest(scene: TriangleScene, origin, direction, skip):
+    """(t, prim) of the nearest hit, t = inf where none (prim is then 0)."""
+    n = scene.v0.shape[0]
+    unroll = min(_UNROLL, n)
+    block = min(-(-n // unroll) * unroll, _BLOCK - _BLOCK % unroll)
+    blocks = -(-n // block)
+    rows = _rows(scene, block)
     bits = max(1, (block - 1).bit_length())
-    mask = jnp.int32((1 << bits) - 1)
-    miss = jnp.int32(0x7F800000)
-    o = (origin[0], origin[1], origin[2])
-    d = (direction[0], direction[1], direction[2])
+    low = jnp.int32((1 << bits) - 1)
+    miss = jnp.int32(_MISS)
+    o, d = _xyz(origin), _xyz(direction)
 
-    def block_body(b, carry):
+    def block_nearest(b, carry):
         t_best, prim = carry
-        base = b * block
+        first = b * block
 
-        def body(j, key):
-            i = base + j
-            c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
-            t, b1, b2, nonzero = _hh2_rows(c, o, d)
-            k = (jax.lax.bitcast_convert_type(t, jnp.int32) & ~mask) | j
-            ok = _inside(t, b1, b2, nonzero) & (i != skip)
-            return jnp.minimum(key, jnp.where(ok, k, miss))
+        def step(j, key):
+            i = first + j
+            t, hit = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, d)
+            k = (jax.lax.bitcast_convert_type(t, jnp.int32) & ~low) | j
+            return jnp.minimum(key, jnp.where(hit & (i != skip), k, miss))
 
-        key = jax.lax.fori_loop(0, block, body, miss, unroll=min(block, _LAYOUT["unroll"]))
-        i = base + (key & mask)
-        c = jnp.take(table, i, axis=1, mode="clip")
-        t, _, _, _ = _hh2_rows(c, o, d)
+        key = jax.lax.fori_loop(0, block, step, miss, unroll=unroll)
+        i = first + (key & low)
+        t, _ = _test(jnp.take(rows, i, axis=1, mode="clip"), o, d)  # exact float32 t
         closer = (key < miss) & (t < t_best)
         return jnp.where(closer, t, t_best), jnp.where(closer, i, prim)
 
     init = (jnp.float32(jnp.inf), jnp.int32(0))
-    if nb == 1:
-        return block_body(0, init)
-    return jax.lax.fori_loop(0, nb, block_body, init)
-
-
-def _occluded_dense(scene, p, direction, t_max, skip_p, skip_q):
-    t, _, _, ok = _hits(scene, p, direction)
-    idx = jnp.arange(t.shape[0])
-    ok = ok & (idx != skip_p) & (idx != skip_q)
-    return jnp.any(ok & (t > scene.eps_offset) & (t < t_max))
-
-
-def _occluded_scan(scene, p, direction, t_max, skip_p, skip_q):
-    table = _table(scene)
-    o = (p[0], p[1], p[2])
-    d = (direction[0], direction[1], direction[2])
-    eps = scene.eps_offset
-
-    def body(i, blocked):
-        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
-        t, b1, b2, nonzero = _rows(c, o, d)
-        hit = _inside(t, b1, b2, nonzero) & (t > eps) & (t < t_max)
-        return blocked | (hit & (i != skip_p) & (i != skip_q))
-
-    return jax.lax.fori_loop(
-        0, table.shape[1], body, jnp.bool_(False), unroll=_LAYOUT["unroll"]
-    )
-
-
-def _occluded_nodiv(scene, p, direction, t_max, skip_p, skip_q):
-    table = _planes2(scene)
-    ox, oy, oz = p[0], p[1], p[2]
-    dx, dy, dz = direction[0], direction[1], direction[2]
-    eps = scene.eps_offset
-
-    def body(i, blocked):
-        c = jax.lax.dynamic_index_in_dim(table, i, axis=1, keepdims=False)
-        rx, ry, rz = ox - c[0], oy - c[1], oz - c[2]
-        det = dx * c[3] + dy * c[4] + dz * c[5]
-        sign = jnp.where(det < 0.0, -1.0, 1.0)
-        a = jnp.abs(det)
-        tt = -(rx * c[3] + ry * c[4] + rz * c[5])
-        px, py, pz = det * rx + tt * dx, det * ry + tt * dy, det * rz + tt * dz
-        u = (px * c[6] + py * c[7] + pz * c[8]) * sign
-        v = (px * c[9] + py * c[10] + pz * c[11]) * sign
-        ts = tt * sign
-        hit = (
-            (a > 0.0)
-            & (u >= -_BARY_EPS * a)
-            & (v >= -_BARY_EPS * a)
-            & (u + v <= (1.0 + _BARY_EPS) * a)
-            & (ts > eps * a)
-            & (ts < t_max * a)
-        )
-        return blocked | (hit & (i != skip_p) & (i != skip_q))
-
-    return jax.lax.fori_loop(
-        0, table.shape[1], body, jnp.bool_(False), unroll=_LAYOUT["unroll_occ"]
-    )
+    if blocks == 1:
+        return block_nearest(0, init)
+    return jax.lax.fori_loop(0, blocks, block_nearest, init)
 
 
 def _take(a, prim):
@@ -393,18 +241,10 @@ def _take(a, prim):
 
 def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
     """First triangle hit along ``ray``, ignoring triangle ``skip`` (the origin's)."""
-    nearest = {
-        "scan": _nearest_scan,
-        "dense": _nearest_dense,
-        "barrier": _nearest_scan_barrier,
-        "2pass": _nearest_scan_2pass,
-        "key": _nearest_scan_key,
-        "blocked": _nearest_blocked,
-    }[_LAYOUT["intersect"]]
-    t_hit, prim = nearest(scene, ray.origin, ray.direction, skip)
+    t_hit, prim = _nearest(scene, ray.origin, ray.direction, skip)
     valid = jnp.isfinite(t_hit)
     n = _take(scene.normal, prim)
-    front = dot(n, ray.direction) < 0.0
+    front = _dot3(n, ray.direction) < 0.0
     point = ray.origin + jnp.where(valid, t_hit, 0.0) * ray.direction
     # One-sided materials: the back of a surface is black (neither reflects nor emits).
     lit = valid & front
@@ -422,14 +262,21 @@ def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
 def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     """Whether the open segment p–q is blocked (endpoints' own triangles ignored)."""
     d = q - p
-    dist = jnp.sqrt(dot(d, d))
+    dist = jnp.sqrt(_dot3(d, d))
     direction = d / jnp.where(dist > 0.0, dist, 1.0)
-    test = {
-        "scan": _occluded_scan,
-        "dense": _occluded_dense,
-        "nodiv": _occluded_nodiv,
-    }[_LAYOUT["occluded"]]
-    return test(scene, p, direction, dist - 2.0 * scene.eps_offset, skip_p, skip_q)
+    eps = scene.eps_offset
+    t_max = dist - 2.0 * eps
+    n = scene.v0.shape[0]
+    unroll = min(2 * _UNROLL, n)
+    rows = _rows(scene, unroll)
+    o, w = _xyz(p), _xyz(direction)
+
+    def step(i, blocked):
+        t, hit = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, w)
+        hit = hit & (t > eps) & (t < t_max) & (i != skip_p) & (i != skip_q)
+        return blocked | hit
+
+    return jax.lax.fori_loop(0, rows.shape[1], step, jnp.bool_(False), unroll=unroll)
 
 
 # --- scene operations -------------------------------------------------------------
@@ -444,26 +291,28 @@ def _visible(scene: TriangleScene, p, q):
 
 
 def _pick(cdf, u):
-    i = jnp.searchsorted(cdf, u, side="right")
+    method = "compare_all" if cdf.shape[0] <= _DENSE_PICK else "scan"
+    i = jnp.searchsorted(cdf, u, side="right", method=method)
     return jnp.clip(i, 0, cdf.shape[0] - 1).astype(jnp.int32)
 
 
 def _point_on(scene: TriangleScene, prim, u2):
     b = warps.sample_uniform_triangle(u2)
-    return scene.v0[prim] + b[1] * scene.e1[prim] + b[2] * scene.e2[prim]
+    v0, e1, e2 = (_take(a, prim) for a in (scene.v0, scene.e1, scene.e2))
+    return v0 + b[1] * e1 + b[2] * e2
 
 
 def _sample_emitter(scene: TriangleScene, u, ref_point, selection: str = "power"):
     del ref_point
     row = _selection_index(selection)
     light = _pick(scene.light_cdf[row], u[2])
-    prim = scene.emitters[light]
+    prim = _take(scene.emitters, light)
     pmf = scene.light_pmf[row, prim]
     return EmitterSample(
         point=_point_on(scene, prim, u[:2]),
-        normal=scene.normal[prim],
-        emission=scene.emission[prim],
-        pdf_area=pmf / scene.area[prim],
+        normal=_take(scene.normal, prim),
+        emission=_take(scene.emission, prim),
+        pdf_area=pmf / _take(scene.area, prim),
         prim=prim,
     )
 
@@ -478,7 +327,7 @@ def _emitter_pdf_area(scene: TriangleScene, hit: Hit, ref_point, selection="powe
 
 
 def _spawn(scene: TriangleScene, point, normal, direction):
-    side = jnp.where(dot(normal, direction) >= 0.0, 1.0, -1.0)
+    side = jnp.where(_dot3(normal, direction) >= 0.0, 1.0, -1.0)
     return point + (side * scene.eps_offset) * normal
 
 
@@ -491,9 +340,9 @@ def _sample_surface(scene: TriangleScene, u):
     point = _point_on(scene, prim, u[:2])
     return (
         point,
-        scene.normal[prim],
-        scene.albedo[prim],
-        scene.emission[prim],
+        _take(scene.normal, prim),
+        _take(scene.albedo, prim),
+        _take(scene.emission, prim),
         prim,
         1.0 / scene.total_area,
     )
