@@ -86,6 +86,7 @@ class SceneConfig:
     width: int | None = None  # mesh: image resolution (default: the scene camera's)
     height: int | None = None
     pixel: tuple[int, int] | None = None  # mesh: one pixel (row, col) as the query
+    spp: int | None = None  # mesh image: samples per pixel (default: ``samples``)
 
     @property
     def is_mesh(self) -> bool:
@@ -301,7 +302,7 @@ def _axis(value) -> list:
 # --- scenes -------------------------------------------------------------------
 
 _SCENE_KEYS = {"type", "radius", "albedo", "emission", "area_fraction", "center"}
-_MESH_KEYS = {"type", "path", "width", "height", "pixel"}
+_MESH_KEYS = {"type", "path", "width", "height", "pixel", "spp"}
 
 
 def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
@@ -368,7 +369,7 @@ def _mesh_table(c: _Checker, table: dict, key: str) -> SceneConfig:
             )
         spec = str(candidate)
     size = {}
-    for k in ("width", "height"):
+    for k in ("width", "height", "spp"):
         if k in table:
             size[k] = c.integer(table[k], f"{key}.{k}", 1)
     pixel = None

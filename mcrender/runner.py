@@ -78,6 +78,10 @@ def total_samples(cfg: ExperimentConfig) -> int:
             except SceneError as err:
                 raise ConfigError(cfg.source, "scene.path", str(err)) from None
             queries = cam.width * cam.height
+            if scene_cfg.pixel is None:
+                total += (scene_cfg.spp or cfg.samples) * queries * len(cfg.estimators)
+                continue
+            queries = 1
         total += cfg.samples * queries * len(cfg.estimators)
     return total
 
@@ -182,6 +186,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
     except SceneError as err:
         raise ConfigError(cfg.source, "scene.path", str(err)) from None
     cam = _camera(cfg, scene_cfg, loaded)
+    spp = scene_cfg.spp or cfg.samples
     for est_cfg in cfg.estimators:
         options = est_cfg.options()
         estimator, params = est_cfg.build()
@@ -190,7 +195,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
             loaded.scene,
             cam,
             params,
-            cfg.samples,
+            spp,
             seed=cfg.seed,
             on_chunk=on_samples,
             record_depth=cfg.record_depth,
@@ -199,7 +204,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
         y = moments.Moments(*(np.asarray(f)[:, Y] for f in image.result.estimate))
         y_var = np.asarray(moments.variance(y))
         variance = float(np.mean(y_var))
-        seconds = image.seconds / (cfg.samples * cam.width * cam.height)
+        seconds = image.seconds / (spp * cam.width * cam.height)
         name = f"{len(images):02d}-{_slug(est_cfg.label)}"
         row = {
             "scene": "mesh", "albedo": None, "area_fraction": None,
@@ -211,9 +216,9 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
             "depth": est_cfg.depth_column,
             "max_survival": est_cfg.max_survival
             if est_cfg.termination == "throughput" else None,
-            "n": cfg.samples,
+            "n": spp,
             "mean": float(np.mean(y_mean)),
-            "stderr": float(np.sqrt(np.sum(y_var / cfg.samples)) / y_var.size),
+            "stderr": float(np.sqrt(np.sum(y_var / spp)) / y_var.size),
             "variance": variance,
             "rays_per_sample": image.rays_per_sample,
             "path_length": image.path_length,
