@@ -42,36 +42,52 @@ Every function here is written for *one* ray and runs under ``vmap`` (lanes = ra
   Cornell box (36 triangles) is one block.
 * **Visibility** is the same loop with a boolean OR as the carry.
 
-Measured (2-core Xeon, shared; jax 0.10.2 CPU; float32).  Micro-benchmark: 16,384
-rays from random points in the Cornell box, 20 calls under ``vmap`` in a
-``fori_loop``, median (best) of 7 interleaved runs, M rays/s:
+Measured (shared 2-vCPU AMD EPYC, AVX-512, load 2-5 from other jobs; jax 0.10.2 CPU;
+float32).  Micro-benchmark: 16,384 rays from random points in the Cornell box (36
+triangles), 20 calls under ``vmap`` in a ``fori_loop``, median of 7 interleaved
+runs, M rays/s.  The first four rows ran in one process; the others in earlier runs
+(ranges: the load changed between runs).
 
-========================================================  ===========  ===========
-layout                                                    intersect    occluded
-========================================================  ===========  ===========
-original: [T, 3] vectors, ``jnp.cross``, reductions over  0.15-0.22    0.14
-the length-3 axis, ``argmin`` + gathers
-structure of arrays, dense [rays, T], ``argmin``          2.8          --
-same, one variadic (t, index) ``lax.reduce``              3.3          --
-same, ``min`` then ``min(where(t == t_min, index))``      5.5-9.9      9.1 (15)
-same, Havel–Herout rows / Baldwin–Weber rows (dense)      6.2 / 6.1    --
-same, T padded to 48, rows made contiguous                6.6-7.3      --
-loop over triangles, (t, prim) carry, unroll 4            7.5 (11)     19.4 (22)
-same + barrier on t (meant to stop the recomputation)     no gain      --
-two passes (exact t_min, then its index)                  no gain      --
-**loop, one int32 key min, exact t recomputed**, unr. 6   **16-20**    --
-same, fully unrolled (36)                                 0.55         25-30
-same, 16-triangle blocks (3 exact merges)                 6.1          --
-division-free visibility (sign-folded comparisons)        --           no gain
-========================================================  ===========  ===========
+=========================================================  ==========  ==========
+layout                                                     intersect   occluded
+=========================================================  ==========  ==========
+original: [T, 3] vectors, ``jnp.cross``, sums over the       0.48        0.46
+length-3 axis, ``argmin`` + gathers
+structure of arrays, dense [rays, T], ``min`` then          10.0        14.0
+``min(where(t == t_min, index))``
+loop over triangles, (t, prim) carry, unroll 4              11.2        22.5
+**loop, one int32 key min, exact t recomputed** (this;      **23.1**    **30.5**
+unroll 6, visibility unroll 12)
+-- earlier runs --
+original                                                   0.15-0.22    0.14
+structure of arrays, dense, ``argmin``                        2.8        --
+same, one variadic (t, index) ``lax.reduce``                  3.3        --
+same, ``min`` + ``min(where(...))``                          5.5-9.9     9.1
+same, Havel–Herout rows / Baldwin–Weber (3x3 inverse) rows   6.2 / 6.1   --
+same, T padded to 48, rows made contiguous (barrier)         6.6-7.3     --
+loop, (t, prim) carry + barrier on t                        no gain      --
+loop, two passes (exact t_min, then its index)              no gain      --
+loop, key min, unroll 1 (4, 9, 12: 15.6, 16.6, 14.6)        10.6        --
+loop, key min, fully unrolled (36)                           0.55       25-30
+loop, key min, 16-triangle blocks (3 exact merges)           6.1         --
+visibility division-free (sign-folded comparisons)           --        no gain
+visibility unroll 6 (12, 18, 36: 30.9, 31.6, 35.2)           --        25.2
+=========================================================  ==========  ==========
 
 Unrolling all 36 triangles of the (t, prim) form made XLA duplicate the select chains
-(0.01-0.56 M rays/s, 23-61 s of compilation).  End to end (Cornell box, 128x128,
-NEE, throughput roulette after depth 5; see ``benchmarks/README.md``): 0.03-0.05 M
-paths/s before, 0.18-0.27 after the structure of arrays and the two-reduction argmin,
-0.33-0.77 after the loop and the key min (the spread is the machine's load); the
-triangle operations are then ~20 % of a path step, the rest is the estimator and the
-harness.
+(0.01-0.56 M rays/s, 23-61 s of compilation).  Hits agree with a float64 reference
+(200,000 random rays in the Cornell box, and random soups of 1 to 1000 triangles):
+no missed or extra hit, a different triangle only where two triangles give the same
+point (shared edges), hit points within 3-6e-7 of their plane (the original
+Möller–Trumbore code: 2-9e-7), visibility identical.
+
+End to end (``benchmarks/bench_cornell.py``: Cornell box 128x128, 64 spp, NEE,
+``ThroughputRoulette(5)``, one process, load ~3.5; M paths/s): original 0.035, structure
+of arrays 0.320, loop with the (t, prim) carry 0.402, this layout 0.398, Mitsuba 3
+``llvm_ad_rgb`` 1.04 in the same run.  Profiled (XLA thunk times attributed to source
+lines), the triangle operations are then about a third of a path step; the counter
+hash (``streams``), the camera rays of path regeneration and the harness take most of
+the rest.
 
 Epsilon policy (written down, tested):
 

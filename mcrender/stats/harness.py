@@ -8,22 +8,34 @@ index), never by lane, so every sample's value is independent of the lane count,
 chunk size and the device: the per-sample values of :func:`samples` equal those of
 the single-sample :func:`mcrender.estimators.sample` for the same address.
 
-Statistics: each chunk's samples are written to a device buffer, reduced on the device
-to :class:`~mcrender.stats.moments.Moments` (two-pass, in float32), and the chunks are
-merged exactly in float64 on the host (Chan et al.), so float32 cannot ruin a variance
-however many samples are taken.
+Statistics: when a walk ends, its sample is added on the device to float32 power sums
+of its *team* (8 lanes), shifted by one of the team's samples; each chunk's sums are
+turned into :class:`~mcrender.stats.moments.Moments` and merged exactly in float64 on
+the host (Chan et al.), so float32 cannot ruin a variance however many samples are
+taken, and a zero-variance estimator gets exactly zero.
 
 Every chunk has the same static shape (the last one is padded and masked), and all the
 swept numbers (termination parameters, albedo, seed, offsets) are traced, so a whole
 sweep runs one compiled program.  Compilation is done ahead of time and excluded from
 the measured seconds.
+
+Throughput (white furnace, 5 vertices a path, 2-core EPYC; ``benchmarks/README.md``):
+one XLA:CPU execution keeps about one core busy (its intra-op threads mostly wait), so
+the chunks of a run execute on one thread per core, ``MAX_WORKERS`` at most: two
+concurrent chunks ran 1.7x faster than the same chunks in turn, with less CPU time.
+A run with fewer chunks than cores has its chunks split (down to 32 samples a lane).
+Defaults: 4096 lanes (the kernel's arrays stay in the 1 MB L2: 16384 lanes ran 1.35x
+slower at record_depth 8), chunks of 2^20 samples (lane occupancy 0.93: the last
+paths of a chunk run with the other lanes idle).
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -40,9 +52,11 @@ __all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count"]
 #: Rec. 709 luminance weights: the 4th channel of every statistic is Y.
 LUMINANCE = (0.2126, 0.7152, 0.0722)
 
-DEFAULT_CHUNK = 1 << 18
-DEFAULT_LANES = 1 << 14
+DEFAULT_CHUNK = 1 << 20
+DEFAULT_LANES = 1 << 12
 TEAM = 8
+#: At most this many chunks run at once (see :func:`run`).
+MAX_WORKERS = 8
 
 _TRACES = {"chunk": 0}
 
@@ -69,44 +83,87 @@ class RunResult(NamedTuple):
     lane_occupancy: float  # mean fraction of lanes doing useful work
 
 
-def _with_luminance(c):
-    y = c[..., 0] * LUMINANCE[0] + c[..., 1] * LUMINANCE[1] + c[..., 2] * LUMINANCE[2]
-    return jnp.concatenate([c, y[..., None]], axis=-1)
+class _TeamSums(NamedTuple):
+    """Power sums of (x - shift) over the finished samples of each team.
+
+    Every field is [C, teams].  ``shift`` is one of the team's own sample values (its
+    first finished one), so the deviations stay small in float32 and a zero-variance
+    estimator gets exactly zero; the host turns the sums into central moments."""
+
+    shift: jax.Array
+    s1: jax.Array
+    s2: jax.Array
+    s3: jax.Array
+    s4: jax.Array
+    min: jax.Array
+    max: jax.Array
 
 
-class _LaneSums(NamedTuple):
-    """Per-lane power sums of (x - shift), shift = the lane's first sample (exact 0
-    for a zero-variance estimator); converted to central moments on the host."""
-
-    shift: jnp.ndarray
-    s1: jnp.ndarray
-    s2: jnp.ndarray
-    s3: jnp.ndarray
-    s4: jnp.ndarray
-    min: jnp.ndarray
-    max: jnp.ndarray
-
-
-def _lane_sums(shape) -> _LaneSums:
+def _team_sums(shape) -> _TeamSums:
     z = jnp.zeros(shape, jnp.float32)
-    return _LaneSums(z, z, z, z, z, jnp.full(shape, jnp.inf), jnp.full(shape, -jnp.inf))
+    inf = jnp.full(shape, jnp.inf, jnp.float32)
+    return _TeamSums(z, z, z, z, z, inf, -inf)
 
 
-def _accumulate(acc: _LaneSums, x, finished, first) -> _LaneSums:
-    extra = (1,) * (x.ndim - 1)
-    fin = finished.reshape((-1,) + extra)
-    shift = jnp.where(first.reshape((-1,) + extra), x, acc.shift)
-    d = jnp.where(fin, x - shift, 0.0)
+def _over_members(f, x):
+    """Reduce [..., team, teams] over the members, unrolled: element-wise ops on
+    contiguous rows (a reduce over that axis is slower on the CPU)."""
+    acc = x[..., 0, :]
+    for m in range(1, x.shape[-2]):
+        acc = f(acc, x[..., m, :])
+    return acc
+
+
+def _fold(acc: _TeamSums, n_done, x, finished) -> _TeamSums:
+    """Add the finished members' samples x [C, team, teams] to the team sums."""
+    fin = finished[None]
+    hi = _over_members(jnp.maximum, jnp.where(fin, x, -jnp.inf))
+    lo = _over_members(jnp.minimum, jnp.where(fin, x, jnp.inf))
+    first = (n_done == 0) & jnp.any(finished, axis=0)
+    shift = jnp.where(first[None], hi, acc.shift)  # hi is a sample value of the team
+    d = jnp.where(fin, x - shift[:, None, :], 0.0)
     d2 = d * d
-    return _LaneSums(
+    add = jnp.add
+    return _TeamSums(
         shift=shift,
-        s1=acc.s1 + d,
-        s2=acc.s2 + d2,
-        s3=acc.s3 + d2 * d,
-        s4=acc.s4 + d2 * d2,
-        min=jnp.where(fin, jnp.minimum(acc.min, x), acc.min),
-        max=jnp.where(fin, jnp.maximum(acc.max, x), acc.max),
+        s1=acc.s1 + _over_members(add, d),
+        s2=acc.s2 + _over_members(add, d2),
+        s3=acc.s3 + _over_members(add, d2 * d),
+        s4=acc.s4 + _over_members(add, d2 * d2),
+        min=jnp.minimum(acc.min, lo),
+        max=jnp.maximum(acc.max, hi),
     )
+
+
+def _materialize(tree, iteration):
+    """``tree`` computed once, in memory, instead of inside each consumer.
+
+    XLA:CPU fuses element-wise producers into every consumer, so a value read by
+    several fusions is recomputed by each (the hash, the roulette decision and the
+    regeneration mask were computed 5-20 times an iteration), and it removes
+    ``optimization_barrier``.  A conditional is a fusion boundary: its result is
+    materialised.  The predicate is always true but traced, so it is not folded away.
+    Other backends (a GPU reads a conditional's predicate on the host) skip this.
+    """
+    if jax.default_backend() != "cpu":
+        return tree
+    return jax.lax.cond(
+        iteration >= 0,
+        lambda t: t,
+        lambda t: jax.tree.map(jnp.zeros_like, t),
+        tree,
+    )
+
+
+def _on_lanes(mask, x):
+    """A lane mask [lanes] shaped to broadcast against x [..., lanes]."""
+    return mask.reshape((1,) * (jnp.ndim(x) - 1) + mask.shape)
+
+
+def _luminance(c):
+    """[3, lanes] RGB -> [4, lanes] RGBY."""
+    y = c[0] * LUMINANCE[0] + c[1] * LUMINANCE[1] + c[2] * LUMINANCE[2]
+    return jnp.concatenate([c, y[None]], axis=0)
 
 
 def _chunk(
@@ -132,116 +189,156 @@ def _chunk(
     of ``team`` lanes; team j takes the samples j, j + T, j + 2T, ... (T teams), a
     finished lane taking its team's next one (a prefix sum over ``team`` lanes only:
     a prefix sum over all lanes costs a third of a path step on the CPU).
+
+    Layout (measured on the 2-core EPYC, see ``benchmarks/README.md``):
+
+    * lanes are the *last* axis of every array (``vmap`` with axis -1): a vector
+      field is [3, lanes], rows contiguous (batch-first [lanes, 3], with its
+      reductions over a minor axis of 3, made the step alone 1.4x slower and the
+      kernel 1.1x);
+    * lane ``l`` is member ``l // teams`` of team ``l % teams``: the members of a team
+      are contiguous rows, so sums and prefix sums over a team are 7 element-wise adds;
+    * statistics are power sums per *team*, not per lane: 7 accumulators per channel
+      and team, 1/8 of the memory the kernel reads and writes each step (per-lane
+      sums made record_depth 8 run at 0.6 M paths/s);
+    * the step's outputs, the per-sample accumulators and the regeneration mask are
+      materialised once each (:func:`_materialize`).  Without the first, XLA
+      recomputed the step's hash and roulette decision inside every select of the
+      regeneration: 5x slower; without the mask 1.7x; without the accumulators 2x at
+      record_depth 8.
     """
     _TRACES["chunk"] += 1
-    lanes = n_queries * group
-    teams = group // team
-    seed = jnp.asarray(seed, jnp.uint32)
-    lane_id = jnp.arange(lanes, dtype=jnp.int32)
-    lane_query = lane_id // group
-    lane_team = (lane_id % group) // team
-    lane_sample = lane_team + teams * (lane_id % team)
+    teams_per_group = group // team
+    n_teams = n_queries * teams_per_group
+    lanes = n_teams * team
     k_rows = record_depth
+    seed = jnp.asarray(seed, jnp.uint32)
+    team_id = jnp.arange(n_teams, dtype=jnp.int32)
+    team_query = team_id // teams_per_group
+    team_pos = team_id % teams_per_group  # j: the team's place in its group
+    lane_query = jnp.tile(team_query, team)
+    lane_pos = jnp.tile(team_pos, team)
+    lane_member = jnp.repeat(jnp.arange(team, dtype=jnp.int32), n_teams)
+    lane_origin = rays.origin[lane_query].T  # [3, lanes], loop-invariant
+    lane_direction = rays.direction[lane_query].T
+    lane_qid = query_ids[lane_query]
 
-    def fresh(q, s):
-        key = SampleKey(seed, query_ids[q], (first_sample + s).astype(jnp.uint32))
-        ray = Ray(rays.origin[q], rays.direction[q])
-        return estimator.init(key, scene, ray, params)
+    def fresh(origin, direction, qid, s):
+        key = SampleKey(seed, qid, (first_sample + s).astype(jnp.uint32))
+        return estimator.init(key, scene, Ray(origin, direction), params)
 
-    state = jax.vmap(fresh)(lane_query, lane_sample)
+    fresh_all = jax.vmap(fresh, in_axes=-1, out_axes=-1)
+    step = jax.vmap(estimator.step, in_axes=(-1, None, None), out_axes=-1)
+    lane_sample = lane_pos + teams_per_group * lane_member
+    state = fresh_all(lane_origin, lane_direction, lane_qid, lane_sample)
     active = (lane_sample < valid_samples) & (lane_query < valid_queries)
-    step = jax.vmap(estimator.step, in_axes=(0, None, None))
-    zeros_i = jnp.zeros((lanes,), jnp.int32)
-    stats = (
-        _lane_sums((lanes, 4)),
-        _lane_sums((lanes, k_rows, 4)) if k_rows > 1 else None,
-        _lane_sums((lanes,)),
-        _lane_sums((lanes,)),
-    )
-    current = (jnp.zeros((lanes, k_rows, 4), jnp.float32), zeros_i)
+    rows = jnp.arange(k_rows, dtype=jnp.int32)[:, None, None]
+
+    def by_team(x):
+        return x.reshape(x.shape[:-1] + (team, n_teams))
 
     def cond(carry):
         return jnp.any(carry[1])
 
     def body(carry):
         state, active, next_sample, current, stats, counts, busy, it = carry
-        per_bounce, ray_count = current
-        state, out = step(state, scene, params)
-        c4 = jnp.where(active[:, None], _with_luminance(out.contribution), 0.0)
+        estimate, per_bounce, ray_count = current
+        state, out = _materialize(step(state, scene, params), it)
+        # --- the current samples' running sums -------------------------------------
+        c4 = _luminance(out.contribution)
+        c4 = jnp.where(_on_lanes(active, c4), c4, 0.0)
+        estimate = estimate + c4
         if k_rows > 1:
-            rows = jnp.minimum(out.depth, k_rows - 1)
-            one_hot = rows[:, None] == jnp.arange(k_rows)[None, :]
-            per_bounce = per_bounce + jnp.where(one_hot[..., None], c4[:, None, :], 0.0)
-        else:
-            per_bounce = per_bounce + c4[:, None, :]
+            row = jnp.minimum(out.depth, k_rows - 1)
+            one_hot = row[None, None, :] == rows
+            per_bounce = per_bounce + jnp.where(one_hot, c4[None], 0.0)
         ray_count = ray_count + jnp.where(active, out.rays, 0)
+        estimate, per_bounce, ray_count = _materialize(
+            (estimate, per_bounce, ray_count), it
+        )
+        # --- statistics of the samples that finished ------------------------------
         finished = active & out.done
+        fin = by_team(finished)
         n_done, n_rr = counts
-        first = finished & (n_done == 0)
-        est_s, pb_s, ray_s, len_s = stats
-        stats = (
-            _accumulate(est_s, per_bounce.sum(axis=1), finished, first),
-            None if pb_s is None else _accumulate(pb_s, per_bounce, finished, first),
-            _accumulate(ray_s, ray_count.astype(jnp.float32), finished, first),
-            _accumulate(len_s, out.depth.astype(jnp.float32), finished, first),
-        )
-        counts = (
-            n_done + finished.astype(jnp.int32),
-            n_rr + (finished & out.terminated_by_rr).astype(jnp.int32),
-        )
-        per_bounce = jnp.where(finished[:, None, None], 0.0, per_bounce)
-        ray_count = jnp.where(finished, 0, ray_count)
-        # --- path regeneration: finished lanes take their query's next samples --------
-        fin_g = finished.reshape(n_queries * teams, team).astype(jnp.int32)
-        new_m = (next_sample[:, None] + jnp.cumsum(fin_g, axis=1) - 1).reshape(-1)
-        new_sample = lane_team + teams * new_m
+        est_s, pb_s, aux_s = stats
+        est_s = _fold(est_s, n_done, by_team(estimate), fin)
+        if k_rows > 1:
+            flat = per_bounce.reshape(k_rows * 4, lanes)
+            pb_s = _fold(pb_s, n_done, by_team(flat), fin)
+        aux = jnp.stack([ray_count.astype(jnp.float32), out.depth.astype(jnp.float32)])
+        aux_s = _fold(aux_s, n_done, by_team(aux), fin)
+        fin_i = fin.astype(jnp.int32)
+        rr_i = (fin & by_team(out.terminated_by_rr)).astype(jnp.int32)
+        # --- path regeneration: finished lanes take their team's next samples --------
+        cum = [fin_i[0]]
+        for m in range(1, team):
+            cum.append(cum[-1] + fin_i[m])
+        new_m = next_sample[None] + jnp.stack(cum) - 1
+        new_sample = (team_pos[None] + teams_per_group * new_m).reshape(lanes)
         restart = finished & (new_sample < valid_samples)
-        new_state = jax.vmap(fresh)(lane_query, new_sample)
+        restart, new_sample = _materialize((restart, new_sample), it)
+        new_state = fresh_all(lane_origin, lane_direction, lane_qid, new_sample)
         state = jax.tree.map(
-            lambda a, b: jnp.where(restart.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-            new_state,
-            state,
+            lambda a, b: jnp.where(_on_lanes(restart, a), a, b), new_state, state
         )
-        busy = busy + jnp.sum(active.astype(jnp.int32))
+
+        def reset(x, zero):
+            return None if x is None else jnp.where(_on_lanes(finished, x), zero, x)
+
+        current = (
+            reset(estimate, 0.0),
+            reset(per_bounce, 0.0),
+            reset(ray_count, 0),
+        )
+        busy = busy + active.astype(jnp.int32)
         active = jnp.where(finished, restart, active)
-        next_sample = next_sample + jnp.sum(fin_g, axis=1)  # per team
         return (
             state,
             active,
-            next_sample,
-            (per_bounce, ray_count),
-            stats,
-            counts,
+            next_sample + cum[-1],
+            current,
+            (est_s, pb_s, aux_s),
+            (n_done + cum[-1], n_rr + _over_members(jnp.add, rr_i)),
             busy,
             it + 1,
         )
 
+    zeros_t = jnp.zeros((n_teams,), jnp.int32)
     carry = (
         state,
         active,
-        jnp.full((n_queries * teams,), team, jnp.int32),
-        current,
-        stats,
-        (zeros_i, zeros_i),
-        jnp.int32(0),
+        jnp.full((n_teams,), team, jnp.int32),
+        (
+            jnp.zeros((4, lanes), jnp.float32),
+            jnp.zeros((k_rows, 4, lanes), jnp.float32) if k_rows > 1 else None,
+            jnp.zeros((lanes,), jnp.int32),
+        ),
+        (
+            _team_sums((4, n_teams)),
+            _team_sums((4 * k_rows, n_teams)) if k_rows > 1 else None,
+            _team_sums((2, n_teams)),
+        ),
+        (zeros_t, zeros_t),
+        jnp.zeros((lanes,), jnp.int32),
         jnp.int32(0),
     )
     out = jax.lax.while_loop(cond, body, carry)
     _, _, _, _, stats, counts, busy, iterations = out
     slots = jnp.maximum(iterations * lanes, 1).astype(jnp.float32)
-    occupancy = busy.astype(jnp.float32) / slots
+    occupancy = jnp.sum(busy).astype(jnp.float32) / slots
     return stats, counts, occupancy
 
 
-def _host_moments(count, sums: _LaneSums, group: int) -> mom.Moments:
-    """Central moments per query from per-lane shifted power sums, in float64."""
-    s = [np.asarray(f, np.float64) for f in sums]
-    shift, s1, s2, s3, s4, mn, mx = s
-    n = np.asarray(count, np.float64).reshape((-1,) + (1,) * (shift.ndim - 1))
-    n = np.broadcast_to(n, shift.shape)
+def _host_moments(count, sums: _TeamSums, group: int) -> mom.Moments:
+    """Central moments [Q, C] from per-team shifted power sums, in float64.
+
+    ``count`` is [teams], every field of ``sums`` [C, teams]; ``group`` teams per
+    query."""
+    shift, s1, s2, s3, s4, mn, mx = (np.asarray(f, np.float64).T for f in sums)
+    n = np.broadcast_to(np.asarray(count, np.float64)[:, None], shift.shape)
     safe = np.where(n > 0, n, 1.0)
     delta = s1 / safe
-    lane = mom.Moments(
+    team = mom.Moments(
         count=n.copy(),
         mean=np.where(n > 0, shift + delta, 0.0),
         m2=np.maximum(s2 - n * delta**2, 0.0),
@@ -252,11 +349,14 @@ def _host_moments(count, sums: _LaneSums, group: int) -> mom.Moments:
         min=mn,
         max=mx,
     )
-    lane = mom.Moments(*(f.reshape((-1, group) + f.shape[1:]) for f in lane))
-    return mom.reduce(lane, axis=1)
+    team = mom.Moments(*(f.reshape((-1, group) + f.shape[1:]) for f in team))
+    return mom.reduce(team, axis=1)
 
 
 _KERNEL = jax.jit(_chunk, static_argnums=(0, 1, 2, 3, 4))
+#: XLA:CPU options of the chunk kernel: 512-bit vectors where the CPU has them
+#: (AVX-512; +9 % on the EPYC for record_depth 1 and 8, the same results).
+_CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 _COMPILED: dict[Any, Any] = {}
 
 
@@ -268,10 +368,23 @@ def _compiled(static, dynamic):
     if hit is not None:
         return hit, 0.0
     start = time.perf_counter()
-    compiled = _KERNEL.lower(*static, *dynamic).compile()
+    lowered = _KERNEL.lower(*static, *dynamic)
+    options = _CPU_OPTIONS if jax.default_backend() == "cpu" else {}
+    compiled = lowered.compile(compiler_options=options)
     seconds = time.perf_counter() - start
     _COMPILED[key] = compiled
     return compiled, seconds
+
+
+def _workers() -> int:
+    """Chunks run at once: one per core on the CPU, one on an accelerator."""
+    if jax.default_backend() != "cpu":
+        return 1
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_WORKERS))
 
 
 def _as_rays(rays: Ray) -> Ray:
@@ -321,25 +434,31 @@ def run(
         n: samples per query.
         seed: stream seed (uint32); sample s of query q has address (seed, q, s).
         record_depth: K rows of per-depth statistics (last row: depth >= K - 1).
-        chunk: samples per compiled call (bounds the time between progress updates).
-        lanes: walks stepped in parallel.
-        on_chunk: called with the number of samples done after each chunk.
+        chunk: at most this many samples per compiled call (bounds the time between
+            progress updates).  On the CPU, chunks run concurrently, one per core.
+        lanes: walks stepped in parallel by each chunk.
+        on_chunk: called with the number of samples done after each chunk, in order.
     """
     _check(n, record_depth)
     rays = _as_rays(rays)
     n_queries = rays.origin.shape[0]
+    workers = _workers()
     qb, sc, group, team = _plan(n_queries, n, chunk, lanes)
+    n_tasks = -(-n_queries // qb) * -(-n // sc)
+    if n_tasks < workers:
+        # Fewer chunks than cores: split them, down to 32 samples a lane, so that a
+        # single-query run of 1e6 samples keeps two cores busy.
+        split = min(-(-workers // n_tasks), sc // (32 * group))
+        if split > 1:
+            qb, sc, group, team = _plan(n_queries, n, -(-sc // split), lanes)
     static = (estimator, int(record_depth), group, qb, team)
     seed = np.uint32(seed)
-    blocks = []
-    total_seconds = compile_total = 0.0
-    busy = []
-    for q0 in range(0, n_queries, qb):
+    tasks = []  # (block, queries in it, samples in the chunk, kernel arguments)
+    for b, q0 in enumerate(range(0, n_queries, qb)):
         nq = min(qb, n_queries - q0)
         idx = np.minimum(np.arange(q0, q0 + qb), n_queries - 1)
         block = Ray(rays.origin[idx], rays.direction[idx])
         ids = jnp.asarray(idx, jnp.uint32)
-        parts = []
         for s0 in range(0, n, sc):
             ns = min(sc, n - s0)
             dynamic = (
@@ -352,22 +471,53 @@ def run(
                 seed,
                 params,
             )
-            compiled, compile_seconds = _compiled(static, dynamic)
-            start = time.perf_counter()
-            stats, counts, occupancy = jax.block_until_ready(compiled(*dynamic))
-            total_seconds += time.perf_counter() - start
-            compile_total += compile_seconds
+            tasks.append((b, nq, ns, dynamic))
+    compiled, compile_seconds = _compiled(static, tasks[0][3])
+
+    def execute(dynamic):
+        out = jax.block_until_ready(compiled(*dynamic))
+        return out, time.perf_counter()
+
+    workers = min(workers, len(tasks))
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    start = time.perf_counter()
+    if pool is None:
+        results = (execute(task[3]) for task in tasks)
+    else:
+        results = (f.result() for f in [pool.submit(execute, t[3]) for t in tasks])
+    tpg = group // team
+    parts: list[list] = [[] for _ in range(-(-n_queries // qb))]
+    busy = []
+    end = start
+    try:
+        for (b, nq, ns, _), ((stats, counts, occupancy), done_at) in zip(
+            tasks, results, strict=True
+        ):
+            end = max(end, done_at)
             busy.append(float(occupancy))
             count, n_rr = (np.asarray(c) for c in counts)
-            est, pb, ray_s, len_s = (
-                None if x is None else _host_moments(count, x, group) for x in stats
-            )
-            rr = np.asarray(n_rr, np.float64).reshape(qb, group).sum(axis=1)
-            parts.append((est, est if pb is None else pb, ray_s, len_s, rr))
+            est_s, pb_s, aux_s = stats
+            est = _host_moments(count, est_s, tpg)
+            if pb_s is None:
+                pb = est
+            else:
+                pb = _host_moments(count, pb_s, tpg)
+                pb = mom.Moments(*(f.reshape(qb, -1, 4) for f in pb))
+            aux = _host_moments(count, aux_s, tpg)
+            ray_s = mom.Moments(*(f[:, 0] for f in aux))
+            len_s = mom.Moments(*(f[:, 1] for f in aux))
+            rr = np.asarray(n_rr, np.float64).reshape(qb, tpg).sum(axis=1)
+            parts[b].append((est, pb, ray_s, len_s, rr))
             if on_chunk is not None:
                 on_chunk(nq * ns)
-        merged = [mom.merge_all([p[i] for p in parts]) for i in range(4)]
-        rr = sum(p[4] for p in parts)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    blocks = []
+    for b, block_parts in enumerate(parts):
+        nq = min(qb, n_queries - b * qb)
+        merged = [mom.merge_all([p[i] for p in block_parts]) for i in range(4)]
+        rr = sum(p[4] for p in block_parts)
         blocks.append([_head(m, nq) for m in merged] + [rr[:nq]])
     fields = [_concat([b[i] for b in blocks]) for i in range(4)]
     per_bounce = fields[1]
@@ -380,8 +530,8 @@ def run(
         path_length=fields[3],
         terminated_by_rr=np.concatenate([b[4] for b in blocks]) / n,
         n=int(n),
-        seconds=total_seconds,
-        compile_seconds=compile_total,
+        seconds=end - start,
+        compile_seconds=compile_seconds,
         lane_occupancy=float(np.mean(busy)),
     )
 
