@@ -21,24 +21,28 @@ class _BadInput(Exception):
     pass
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+def _integer(low: int, high: int | None = None):
+    """An argparse type: an integer in [low, high) with a clear message otherwise."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer, got {text!r}"
+            ) from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        if high is not None and value >= high:
+            raise argparse.ArgumentTypeError(f"must be < {high}, got {value}")
+        return value
+
+    return parse
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if not 0 <= value < 2**32:
-        raise argparse.ArgumentTypeError(f"must lie in [0, 2**32), got {value}")
-    return value
+_positive_int = _integer(1)
+_nonnegative_int = _integer(0)
+_seed = _integer(0, 2**32)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -179,16 +183,6 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument("--correction", choices=("holm", "bh"), default="holm")
     compare.add_argument("--out", "-o", type=Path, default=Path("runs/compare"))
     return parser
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def _render_policy(args):
