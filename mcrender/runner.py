@@ -188,7 +188,6 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
     cam = _camera(cfg, scene_cfg, loaded)
     spp = scene_cfg.spp or cfg.samples
     for est_cfg in cfg.estimators:
-        options = est_cfg.options()
         estimator, params = est_cfg.build()
         image = render(
             estimator,
@@ -208,14 +207,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
         name = f"{len(images):02d}-{_slug(est_cfg.label)}"
         row = {
             "scene": "mesh", "albedo": None, "area_fraction": None,
-            "estimator": options.label,
-            "direction_sampling": est_cfg.direction_sampling, "nee": est_cfg.nee,
-            "mis": est_cfg.mis, "scoring": est_cfg.scoring,
-            "termination": est_cfg.termination,
-            "q": est_cfg.q if est_cfg.termination == "roulette" else None,
-            "depth": est_cfg.depth_column,
-            "max_survival": est_cfg.max_survival
-            if est_cfg.termination == "throughput" else None,
+            **_estimator_columns(est_cfg),
             "n": spp,
             "mean": float(np.mean(y_mean)),
             "stderr": float(np.sqrt(np.sum(y_var / spp)) / y_var.size),
@@ -312,17 +304,7 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         if len(scene_cfg.albedo) == 1
         else "/".join(f"{a:g}" for a in scene_cfg.albedo),
         "area_fraction": scene_cfg.area_fraction,
-        "estimator": est_cfg.options().label,
-        "direction_sampling": est_cfg.direction_sampling,
-        "nee": est_cfg.nee,
-        "mis": est_cfg.mis,
-        "scoring": est_cfg.scoring,
-        "termination": est_cfg.termination,
-        "q": est_cfg.q if est_cfg.termination == "roulette" else None,
-        "depth": est_cfg.depth_column,
-        "max_survival": est_cfg.max_survival
-        if est_cfg.termination == "throughput"
-        else None,
+        **_estimator_columns(est_cfg),
         "n": result.n,
         "mean": float(est.mean),
         "stderr": float(moments.stderr(est)),
@@ -416,6 +398,23 @@ def _term_cost(est_cfg, k: int) -> float:
     if est_cfg.nee and k > 0:
         return float(2 * k)
     return float(1 + k)
+
+
+def _estimator_columns(est_cfg) -> dict:
+    """The columns that describe an estimator configuration (analytic and images)."""
+    return {
+        "estimator": est_cfg.options().label,
+        "direction_sampling": est_cfg.direction_sampling,
+        "nee": est_cfg.nee,
+        "mis": est_cfg.mis,
+        "scoring": est_cfg.scoring,
+        "termination": est_cfg.termination,
+        "q": est_cfg.q if est_cfg.termination == "roulette" else None,
+        "depth": est_cfg.depth_column,
+        "max_survival": est_cfg.max_survival
+        if est_cfg.termination == "throughput"
+        else None,
+    }
 
 
 def _variant(est_cfg) -> str:

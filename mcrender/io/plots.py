@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mcrender.stats.tests import negligible_variance  # noqa: E402
+
 __all__ = ["mean_ci"]
 
 
@@ -346,9 +348,13 @@ def per_term(
     variants = list(dict.fromkeys(b["variant"] for b in per_bounce))
     for axes, scene in zip(grid, scenes, strict=True):
         entries = [b for b in per_bounce if b["scene_label"] == scene]
-        floor = np.nanmin(
-            [v for b in entries for v in _numbers(b["variance"]) if v > 0] or [1e-12]
-        )
+        measured = [
+            v
+            for b in entries
+            for v, m in zip(_numbers(b["variance"]), _numbers(b["mean"]), strict=True)
+            if v > 0 and not negligible_variance(v, m)
+        ]
+        floor = min(measured) if measured else 1e-6  # exact rows are drawn below it
         width = 0.8 / max(1, len(entries))
         for i, b in enumerate(entries):
             colour = colours[variants.index(b["variant"]) % len(colours)]
@@ -356,8 +362,7 @@ def per_term(
             var = _numbers(b["variance"])
             cost = _numbers(b["cost"])
             mean = _numbers(b["mean"])
-            # zero, or float32 rounding only (the t-tests' "exact" criterion)
-            exact = var <= (1e-6 * np.abs(mean)) ** 2
+            exact = negligible_variance(var, mean)  # the t-tests' "exact" criterion
             shown = np.where(exact, np.nan, var)
             axes[0].plot(k, shown, "o-", color=colour, ms=4, label=b["variant"])
             axes[0].plot(

@@ -117,8 +117,9 @@ def _method(exact: np.ndarray, name: str) -> str:
 EXACT_SPREAD = 1e-6
 
 
-def _negligible(var, mean):
-    """Variance zero, or at the float32 rounding level of the samples."""
+def negligible_variance(var, mean):
+    """Variance zero, or at the float32 rounding level of the samples (the "exact"
+    criterion of the tests, shared with the plots)."""
     with np.errstate(invalid="ignore"):
         return (var == 0) | (var <= (EXACT_SPREAD * np.abs(mean)) ** 2)
 
@@ -158,7 +159,7 @@ def mean_test(
     n = h.count
     var = variance(h)
     se = stderr(h)
-    exact = (n >= 2) & _negligible(var, h.mean)
+    exact = (n >= 2) & negligible_variance(var, h.mean)
     diff = h.mean - ref
     dof = n - 1
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -230,8 +231,8 @@ def welch_test(
     exact = (
         (a.count >= 2)
         & (b.count >= 2)
-        & _negligible(va, a.mean)
-        & _negligible(vb, b.mean)
+        & negligible_variance(va, a.mean)
+        & negligible_variance(vb, b.mean)
     )
     scale = np.maximum(np.abs(a.mean), np.abs(b.mean))
     close = np.abs(diff) <= atol + rtol * scale
