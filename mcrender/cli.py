@@ -144,6 +144,20 @@ def _parser() -> argparse.ArgumentParser:
     )
     render.add_argument("--max-survival", type=float, default=0.95)
     render.add_argument(
+        "--shadow-threshold",
+        type=float,
+        default=None,
+        metavar="T",
+        help="roulette on NEE shadow rays: trace with probability "
+        "clip(luminance of the unoccluded contribution / T, floor, 1)",
+    )
+    render.add_argument(
+        "--shadow-floor",
+        type=float,
+        default=0.1,
+        help="smallest probability of tracing a shadow ray (default 0.1)",
+    )
+    render.add_argument(
         "--exposure", type=float, default=0.0, help="preview exposure in stops"
     )
     render.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
@@ -185,6 +199,21 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _render_shadow(args):
+    from mcrender import termination as t
+
+    if args.shadow_threshold is None:
+        return t.NO_SHADOW_ROULETTE
+    if not args.nee:
+        raise _BadInput("--shadow-threshold needs --nee (it acts on shadow rays)")
+    threshold, floor = args.shadow_threshold, args.shadow_floor
+    if not threshold >= 0.0 or threshold == float("inf"):
+        raise _BadInput(f"--shadow-threshold must be a number >= 0, got {threshold:g}")
+    if not 0.0 < floor <= 1.0:
+        raise _BadInput(f"--shadow-floor must lie in (0, 1], got {floor:g}")
+    return t.shadow_roulette(threshold, floor)
+
+
 def _render_policy(args):
     from mcrender import termination as t
 
@@ -222,12 +251,14 @@ def _render(args) -> int:
         cam = cam.with_resolution(args.width or cam.width, args.height or cam.height)
     if args.nee and not bool(loaded.scene.light_pmf.sum() > 0):
         raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
+    shadow = _render_shadow(args)
     options = path.PathOptions(
         direction_sampling=args.direction_sampling, nee=args.nee, mis=args.mis,
         scoring=args.scoring, light_selection=args.light_selection,
+        shadow_roulette=args.shadow_threshold is not None,
     )  # fmt: skip
     estimator = path.build(options)
-    params = path.PathParams(policy)
+    params = path.PathParams(policy, shadow)
 
     from tqdm import tqdm
 
@@ -258,6 +289,9 @@ def _render(args) -> int:
         "estimator": options.label,
         "light_selection": args.light_selection,
         "termination": termination.describe(policy),
+        "shadow_roulette": None
+        if args.shadow_threshold is None
+        else {"threshold": float(args.shadow_threshold), "floor": args.shadow_floor},
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
@@ -382,6 +416,10 @@ def _run(args) -> int:
         elif cfg.plot == "bias-vs-depth":
             plotted = plots.bias_vs_depth(
                 result.rows, tmp / "bias_vs_depth", title=title
+            )
+        elif cfg.plot == "shadow-roulette":
+            plotted = plots.shadow_roulette(
+                result.rows, tmp / "shadow_roulette", title=title
             )
     print(f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name)
     print(_format_table(result.rows))

@@ -62,7 +62,14 @@ __all__ = [
 
 SCENE_TYPES = ("furnace", "cap", "mesh")
 TERMINATIONS = ("fixed", "roulette", "throughput")
-PLOT_KINDS = ("mean-ci", "variance-vs-q", "bias-vs-depth", "per-term", "none")
+PLOT_KINDS = (
+    "mean-ci",
+    "variance-vs-q",
+    "bias-vs-depth",
+    "per-term",
+    "shadow-roulette",
+    "none",
+)
 
 
 class ConfigError(ValueError):
@@ -141,6 +148,10 @@ class EstimatorConfig:
     max_survival: float = 0.95
     light_selection: str = "power"
 
+    shadow_roulette: bool = False  # path + NEE: roulette on the shadow ray
+    shadow_threshold: float | None = None  # luminance at which P(trace) = 1
+    shadow_floor: float = 0.1  # smallest P(trace) of a light sample with c > 0
+
     emitter_weight: float = 0.0  # area: P(vertex j < k drawn on a light)
     last_emitter_weight: float = 1.0  # area: P(last vertex drawn on a light)
 
@@ -155,7 +166,16 @@ class EstimatorConfig:
             scoring=self.scoring,
             mis=self.mis,
             light_selection=self.light_selection,
+            shadow_roulette=self.shadow_roulette,
         )
+
+    def shadow(self):
+        """The traced shadow-ray roulette parameters (inactive unless enabled)."""
+        from mcrender import termination as t
+
+        if not self.shadow_roulette:
+            return t.NO_SHADOW_ROULETTE
+        return t.shadow_roulette(self.shadow_threshold, self.shadow_floor)
 
     def build(self):
         """(estimator, traced params) for this configuration."""
@@ -168,7 +188,7 @@ class EstimatorConfig:
                 self.policy(), self.emitter_weight, self.last_emitter_weight
             )
         else:
-            params = path.PathParams(self.policy())
+            params = path.PathParams(self.policy(), self.shadow())
         return estimator, params
 
     def policy(self):
@@ -190,6 +210,8 @@ class EstimatorConfig:
         opts = self.options().label
         if self.estimator == "area":
             opts += f"(w={self.emitter_weight:g},w_last={self.last_emitter_weight:g})"
+        if self.shadow_roulette:
+            opts += f"(t={self.shadow_threshold:g},floor={self.shadow_floor:g})"
         if self.termination == "fixed":
             return f"{opts} N={self.depth}"
         if self.termination == "roulette":
@@ -420,6 +442,9 @@ _ESTIMATOR_KEYS = {
     "start_depth",
     "depth",
     "max_survival",
+    "shadow_roulette",
+    "shadow_threshold",
+    "shadow_floor",
 }
 _GRID_KEYS = _ESTIMATOR_KEYS - {"estimator"}
 
@@ -486,6 +511,7 @@ def _estimator(c: _Checker, key: str, name: str, v: dict, path) -> EstimatorConf
         for k in ("emitter_weight", "last_emitter_weight"):
             if k in v:
                 c.fail(g + k, "applies to estimator = 'area' only")
+        cfg = _shadow(c, g, v, cfg)
     if cfg.mis != "none" and not cfg.nee:
         c.fail(g + "mis", "needs nee = true (MIS weights NEE against BSDF sampling)")
     if termination == "fixed":
@@ -512,6 +538,32 @@ def _estimator(c: _Checker, key: str, name: str, v: dict, path) -> EstimatorConf
         if not 0.0 < cfg.max_survival < 1.0:
             c.fail(g + "max_survival", f"must lie in (0, 1), got {cfg.max_survival:g}")
     return cfg
+
+
+def _shadow(c: _Checker, g: str, v: dict, cfg: EstimatorConfig) -> EstimatorConfig:
+    """Shadow-ray roulette keys of a path estimator (needs nee = true)."""
+    on = c.boolean(v.get("shadow_roulette", False), g + "shadow_roulette")
+    if not on:
+        for k in ("shadow_threshold", "shadow_floor"):
+            if k in v:
+                c.fail(g + k, "needs shadow_roulette = true")
+        return cfg
+    if not cfg.nee:
+        c.fail(g + "shadow_roulette", "needs nee = true (it acts on the shadow ray)")
+    if "shadow_threshold" not in v:
+        c.fail(g + "shadow_threshold", "missing (shadow roulette needs a threshold)")
+    threshold = c.number(v["shadow_threshold"], g + "shadow_threshold")
+    if not threshold >= 0.0:
+        c.fail(g + "shadow_threshold", f"must be >= 0, got {threshold:g}")
+    floor = c.number(v.get("shadow_floor", 0.1), g + "shadow_floor")
+    if not 0.0 < floor <= 1.0:
+        c.fail(
+            g + "shadow_floor",
+            f"must lie in (0, 1] (a zero floor never tests some lights), got {floor:g}",
+        )
+    return replace(
+        cfg, shadow_roulette=True, shadow_threshold=threshold, shadow_floor=floor
+    )
 
 
 # --- whole config -------------------------------------------------------------

@@ -414,6 +414,8 @@ def _estimator_columns(est_cfg) -> dict:
         "max_survival": est_cfg.max_survival
         if est_cfg.termination == "throughput"
         else None,
+        "shadow_threshold": est_cfg.shadow_threshold,
+        "shadow_floor": est_cfg.shadow_floor if est_cfg.shadow_roulette else None,
     }
 
 
@@ -439,6 +441,7 @@ def _theory(scene, est_cfg, in_cap) -> dict:
     if (
         est_cfg.estimator != "path"
         or est_cfg.mis != "none"
+        or est_cfg.shadow_roulette
         or not isinstance(scene, analytic.SphereScene)
     ):
         return empty

@@ -38,6 +38,10 @@ __all__ = [
     "decide",
     "describe",
     "UNBOUNDED",
+    "ShadowRoulette",
+    "shadow_roulette",
+    "NO_SHADOW_ROULETTE",
+    "shadow_probability",
 ]
 
 #: Depth used for "no truncation" (int32 large enough never to be reached).
@@ -155,3 +159,62 @@ def describe(policy: Termination) -> str:
         cap = float(policy.max_survival)
         return f"ThroughputRoulette(start={rr_start}, max_survival={cap:g})"
     return f"RussianRoulette(q={float(policy.q):g}, start={rr_start})"
+
+
+# --- roulette on shadow rays --------------------------------------------------------
+
+
+class ShadowRoulette(NamedTuple):
+    """Roulette on the NEE shadow ray (traced fields: a sweep compiles once).
+
+    Next-event estimation knows the *unoccluded* contribution c of its light sample
+    before it traces the shadow ray; only the visibility V in {0, 1} is unknown.  The
+    ray is traced with probability
+
+        P = 0                          if c = 0   (nothing to test: exact)
+        P = clip(lum(c) / threshold, floor, 1)    otherwise
+
+    and a traced ray's contribution is weighted by 1/P, so E[traced · V · c / P] = V c:
+    unbiased for every threshold, and the floor > 0 keeps every light with c > 0
+    tested (a zero floor would silently drop the small contributions: a bias).  With
+    threshold = 0 every ray is traced (P = 1): the plain estimator.
+
+    The threshold is in the units of the estimate (luminance of c, the contribution
+    to the pixel with the path's throughput and roulette weights included), so a
+    natural choice is a fraction of the expected pixel value.  The price: where a ray
+    is skipped the estimate is 0 and where it is traced it is c/P, which adds variance
+    V c² (1/P − 1) per decision; the saving is 1 − P rays.
+
+    References:
+        J. Arvo, D. Kirk. Particle Transport and Image Synthesis. SIGGRAPH 1990 (§4).
+        G. Ward. Adaptive Shadow Testing for Ray Tracing. EGWR 1991.
+    """
+
+    threshold: jnp.ndarray  # float32 >= 0: luminance at or above which P = 1
+    floor: jnp.ndarray  # float32 in (0, 1]: smallest P of a light sample with c > 0
+
+
+def shadow_roulette(threshold, floor=0.1) -> ShadowRoulette:
+    """A :class:`ShadowRoulette` (checked: threshold >= 0, floor in (0, 1])."""
+    t = _concrete(threshold)
+    if t is not None and not (np.isfinite(t) and t >= 0.0 and t.dtype != bool):
+        raise ValueError(f"shadow threshold must be a number >= 0, got {threshold!r}")
+    f = _concrete(floor)
+    if f is not None and not (np.isfinite(f) and 0.0 < np.float32(f) <= 1.0):
+        raise ValueError(f"shadow floor must lie in (0, 1], got {floor!r}")
+    return ShadowRoulette(
+        threshold=np.float32(threshold) if t is not None else threshold,
+        floor=np.float32(floor) if f is not None else floor,
+    )
+
+
+#: Every shadow ray traced (the default of the path estimator's parameters).
+NO_SHADOW_ROULETTE = ShadowRoulette(np.float32(0.0), np.float32(1.0))
+
+
+def shadow_probability(policy: ShadowRoulette, luminance):
+    """P(trace the shadow ray) for an unoccluded contribution of ``luminance``."""
+    threshold = jnp.asarray(policy.threshold, jnp.float32)
+    ratio = luminance / jnp.where(threshold > 0.0, threshold, 1.0)
+    p = jnp.where(threshold > 0.0, jnp.clip(ratio, policy.floor, 1.0), 1.0)
+    return jnp.where(luminance > 0.0, p, 0.0).astype(jnp.float32)

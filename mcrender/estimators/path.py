@@ -8,7 +8,10 @@ At each vertex x_k the walk (PBRT-style, with the lecture's weights w_k):
 3. asks the termination policy whether to compute term k + 1 (weight 1/p_k if so);
 4. if it goes on: next-event estimation with **one** shadow ray for all the lights (a
    point sampled by area on the emitters, converted to the directional measure by
-   G = cos θ_x cos θ_y / r²), then traces the extension ray.
+   G = cos θ_x cos θ_y / r²), then traces the extension ray.  With
+   ``shadow_roulette`` the shadow ray is itself subject to roulette: traced with a
+   probability P that grows with its unoccluded contribution (above a floor), and
+   weighted by 1/P (``termination.ShadowRoulette``).
 
 So term L_{k+1} — whether it comes from NEE at x_k or from emission found at x_{k+1} —
 carries the same weight w_{k+1}, and FixedDepth(N) computes exactly L_0 … L_N.
@@ -60,11 +63,15 @@ class PathOptions:
     nee: bool = False
     scoring: str = "collision"
     mis: str = "none"
-    #: False drops the 1/p roulette weight: a *biased* estimator, kept on purpose as
-    #: the negative control that unbiasedness tests must reject.
+    #: False drops the 1/p roulette weights (of the path and, with shadow roulette,
+    #: of the shadow ray): a *biased* estimator, kept on purpose as the negative
+    #: control that unbiasedness tests must reject.
     roulette_reweighting: bool = True
     #: how NEE picks the light (an emitter): by emitted power, uniformly, or by area
     light_selection: str = "power"
+    #: roulette on the NEE shadow ray (its threshold and floor are traced, in
+    #: ``PathParams.shadow``): trace it with probability P(unoccluded contribution)
+    shadow_roulette: bool = False
 
     def __post_init__(self):
         if self.direction_sampling not in DIRECTION_SAMPLING:
@@ -85,6 +92,8 @@ class PathOptions:
             raise ValueError(
                 "mis needs nee = true (it weights NEE against BSDF sampling)"
             )
+        if self.shadow_roulette and not self.nee:
+            raise ValueError("shadow_roulette needs nee = true (it acts on NEE)")
 
     @property
     def label(self) -> str:
@@ -95,15 +104,21 @@ class PathOptions:
             parts.append(self.scoring)
         if self.nee and self.light_selection != "power":
             parts.append(f"lights-by-{self.light_selection}")
+        if self.shadow_roulette:
+            parts.append("shadow-rr")
         if not self.roulette_reweighting:
             parts.append("unweighted-rr")
         return "/".join(parts)
 
 
 class PathParams(NamedTuple):
-    """Traced parameters of the path estimator (a sweep over them compiles once)."""
+    """Traced parameters of the path estimator (a sweep over them compiles once).
+
+    ``shadow`` is used only when the options ask for shadow-ray roulette.
+    """
 
     termination: termination.Termination
+    shadow: termination.ShadowRoulette = termination.NO_SHADOW_ROULETTE
 
 
 class PathState(NamedTuple):
@@ -122,6 +137,11 @@ def _mis_weight(kind: str, pdf_a, pdf_b):
         pdf_a, pdf_b = pdf_a * pdf_a, pdf_b * pdf_b
     total = pdf_a + pdf_b
     return jnp.where(total > 0.0, pdf_a / jnp.where(total > 0.0, total, 1.0), 0.0)
+
+
+def _luminance(c):
+    """Rec. 709 luminance of an RGB value (the harness's scalar statistic)."""
+    return 0.2126 * c[..., 0] + 0.7152 * c[..., 1] + 0.0722 * c[..., 2]
 
 
 def _init(key, scene, ray: Ray, params: PathParams) -> PathState:
@@ -222,8 +242,22 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
                 pdf_bsdf_sa = jnp.float32(0.5 / jnp.pi)
             pdf_light_sa = pdf_area * r2 / jnp.maximum(cos_y, 1e-12)
             nee = nee * _mis_weight(options.mis, pdf_light_sa, pdf_bsdf_sa)
-        nee = jnp.where(ok & visible, 1.0, 0.0) * nee
-        rays = rays + survive.astype(jnp.int32)
+        if options.shadow_roulette:
+            # trace the shadow ray with probability P(c), c = the unoccluded
+            # contribution; weight a traced one by 1/P (floor > 0: every light with
+            # c > 0 is tested)
+            c = jnp.where(ok, nee, 0.0)
+            p_trace = termination.shadow_probability(params.shadow, _luminance(c))
+            traced = ok & (streams.uniforms(state.key, k + 1, 2)[0] < p_trace)
+            if options.roulette_reweighting:
+                nee = nee / jnp.where(traced, p_trace, 1.0)
+            nee = jnp.where(traced & visible, 1.0, 0.0) * nee
+            rays = rays + traced.astype(jnp.int32)
+        else:
+            nee = jnp.where(ok & visible, 1.0, 0.0) * nee
+            # a shadow ray is traced only where it can matter (as PBRT does): the
+            # light faces the point, the point faces the light, the pdf is positive
+            rays = rays + ok.astype(jnp.int32)
     else:
         nee = jnp.zeros(3, jnp.float32)
 

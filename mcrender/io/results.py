@@ -31,7 +31,7 @@ CSV_COLUMNS = (
     "seconds_per_sample", "efficiency", "efficiency_rays", "kurtosis", "max_share",
     "reliable", "diagnostics", "variance_theory", "rays_theory", "path_length_theory",
     "finite_variance_theory", "efficiency_rays_theory", "scene_label", "variant",
-    "light_selection", "image", "label",
+    "light_selection", "image", "label", "shadow_threshold", "shadow_floor",
 )  # fmt: skip
 
 

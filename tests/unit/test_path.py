@@ -8,6 +8,8 @@ tests/statistical/test_path_unbiased.py.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -411,3 +413,91 @@ def test_harness_runs_under_strict_dtype_promotion() -> None:
         assert np.all(np.isfinite(np.asarray(value)))
         r = harness.run(est, _cap(), RAYS, _params(), 8, seed=1, record_depth=3)
         assert np.all(np.isfinite(r.estimate.mean))
+
+
+# --- roulette on shadow rays ----------------------------------------------------------
+
+SHADOW = PathOptions(nee=True, shadow_roulette=True)
+
+
+def test_shadow_probability_and_its_domain() -> None:
+    policy = T.shadow_roulette(2.0, 0.1)
+    lum = jnp.float32([0.0, 0.05, 0.2, 1.0, 2.0, 7.0])
+    p = np.asarray(T.shadow_probability(policy, lum))
+    # c = 0: nothing to test (exact); then clip(c / T, floor, 1)
+    np.testing.assert_allclose(p, [0.0, 0.1, 0.1, 0.5, 1.0, 1.0], rtol=1e-6)
+    # T = 0 traces every ray with c > 0
+    off = np.asarray(T.shadow_probability(T.NO_SHADOW_ROULETTE, lum))
+    np.testing.assert_array_equal(off, [0.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="shadow threshold"):
+            T.shadow_roulette(bad)
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="shadow floor"):
+            T.shadow_roulette(1.0, bad)
+    with pytest.raises(ValueError, match="shadow_roulette needs nee"):
+        PathOptions(shadow_roulette=True)
+
+
+def test_shadow_roulette_off_equals_plain_nee() -> None:
+    """T = 0 traces every shadow ray: the same bits as NEE without shadow roulette."""
+    plain = _direct_samples(
+        path.build(PathOptions(nee=True)), 5, _cap(), RAYS, _params(), 64
+    )
+    off = _direct_samples(
+        path.build(SHADOW),
+        5,
+        _cap(),
+        RAYS,
+        PathParams(T.RussianRoulette(0.3), T.shadow_roulette(0.0, 0.5)),
+        64,
+    )
+    for a, b in zip(plain, off, strict=True):
+        assert all(_bits_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_shadow_roulette_skips_rays_and_reweights_the_traced_ones() -> None:
+    """On the cap sphere every NEE sample of L_1 has the same unoccluded contribution c
+    (G / pdf is constant inside a sphere), so with T = c / P0 the shadow ray of L_1 is
+    traced with probability P0 and, when traced, scores exactly c / P0."""
+    scene = _cap()
+    ray = Ray(RAYS.origin[:1], RAYS.direction[:1])
+    fixed1 = T.FixedDepth(1)
+    plain = _direct_samples(
+        path.build(PathOptions(nee=True)), 3, scene, ray, PathParams(fixed1), 4096
+    )
+    lum = np.asarray(harness.LUMINANCE)
+    c = float(np.max(np.asarray(plain[1].per_bounce)[..., 1, :] @ lum))  # L_1
+    assert c > 0.0
+    p0 = 0.25
+    shadow = T.shadow_roulette(c / p0, 0.01)
+    est, info = _direct_samples(
+        path.build(SHADOW), 3, scene, ray, PathParams(fixed1, shadow), 4096
+    )
+    l1 = np.asarray(info.per_bounce)[0, :, 1, :] @ lum
+    nonzero = l1[l1 > 0.0]
+    np.testing.assert_allclose(nonzero, c / p0, rtol=1e-4)
+    # the ray is traced with probability P0 (binomial: ±5 sd) and counted only then
+    rays = np.asarray(info.rays)[0] - 2  # minus the camera and extension rays
+    traced = rays.mean()
+    assert abs(traced - p0) < 5.0 * np.sqrt(p0 * (1 - p0) / rays.size)
+    assert set(np.unique(rays)) <= {0, 1}
+    # the cap is never occluded inside the sphere: traced rays all score
+    visible_share = (l1 > 0.0).sum() / max(1, rays.sum())
+    assert visible_share > 0.2  # in-cap light points towards x_1 (a > 0)
+    del est
+
+
+def test_shadow_roulette_sweep_compiles_once() -> None:
+    """Threshold and floor are traced: a sweep over both runs one program."""
+    est = path.build(SHADOW)
+    run = functools.partial(
+        harness.run, est, _cap(), RAYS, n=N, record_depth=DEPTH
+    )
+    run(PathParams(T.RussianRoulette(0.3), T.shadow_roulette(0.0)))
+    before = harness.trace_count()
+    for threshold in (0.0, 0.01, 0.3, 5.0):
+        for floor in (0.02, 0.5, 1.0):
+            run(PathParams(T.RussianRoulette(0.3), T.shadow_roulette(threshold, floor)))
+    run(PathParams(T.ThroughputRoulette(2), T.shadow_roulette(np.float64(0.3))))
+    assert harness.trace_count() == before
