@@ -175,6 +175,34 @@ def _parser() -> argparse.ArgumentParser:
     test.add_argument("--seed", type=_seed, default=None)
     test.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
+    calibrate = sub.add_parser(
+        "calibrate",
+        help="measure the bias test's rejection rate under the null and its power",
+        description="Replicate the bias test of every analytic row of a config R "
+        "times: rejection rate (Clopper-Pearson 95% interval) against alpha and a "
+        "KS test of the p-values for unbiased rows, the power curve against the "
+        "sample count for FixedDepth(N) rows (exact bias), and the measured rate "
+        "of heavy-tailed rows (not testable). Writes results.json, results.csv "
+        "and plots.",
+    )
+    calibrate.add_argument("config", help="a TOML config file or an embedded name")
+    calibrate.add_argument(
+        "--replications", "-R", type=_integer(2), default=1000,
+        help="independent replications of each test (default 1000; >= 2)",
+    )  # fmt: skip
+    calibrate.add_argument(
+        "--samples", type=_integer(2), default=None,
+        help="samples per replication (default: the config's)",
+    )  # fmt: skip
+    calibrate.add_argument("--seed", type=_seed, default=None)
+    calibrate.add_argument(
+        "--alpha", type=float, default=0.05,
+        help="level of the replicated test (default 0.05)",
+    )  # fmt: skip
+    calibrate.add_argument("--out", "-o", type=Path, default=None,
+                           help="output directory (default: runs/calibrate/<name>)")
+    calibrate.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
     compare = sub.add_parser(
         "compare",
         help="test whether two EXR images agree within their error bars",
@@ -466,7 +494,8 @@ def _test(args) -> int:
         print(
             f"{mark}  {row['label']:<60} {row['mean']:.6g} ± {row['stderr']:.2g}  "
             f"exact {row['reference'] + (row['expected_bias'] or 0):.6g}  "
-            f"p = {row['p_value']:.3g}  {row['verdict']}"
+            f"p = {row['p_value']:.3g}  n = {row['n']}  detectable |bias| >= "
+            f"{row['detectable_bias']:.2g}  {row['verdict']}"
         )
     alpha = result.metadata["alpha"]
     passed = tested - failures - untestable_rows
@@ -476,12 +505,55 @@ def _test(args) -> int:
     )
     print(
         f"family-wise false-positive rate of this run: alpha = {alpha:g} (Sidak "
-        f"split, {result.metadata['alpha_per_row']:.3g} per test)"
+        f"split, {result.metadata['alpha_per_row']:.3g} per test); detectable "
+        "|bias|: the bias each test finds with probability 0.8 at its level "
+        "(normal approximation, (z_{1-a/2} + z_0.8) x stderr)"
     )
     if tested == 0:
         print("no configuration has a closed form to test against", file=sys.stderr)
         return EXIT_BAD_INPUT
     return 1 if failures or untestable_rows else 0
+
+
+def _calibrate(args) -> int:
+    from tqdm import tqdm
+
+    from mcrender.io import plots, results
+    from mcrender.stats import calibration
+
+    cfg = _load_config(args.config)
+    samples = cfg.samples if args.samples is None else args.samples
+    try:
+        warnings = calibration.check_arguments(args.replications, samples, args.alpha)
+    except ValueError as err:
+        raise _BadInput(str(err)) from None
+    for warning in warnings:
+        print(f"mcrender: warning: {warning}", file=sys.stderr)
+    out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
+    total = calibration.total_samples(cfg, args.replications, samples)
+    if total == 0:
+        raise _BadInput(f"{cfg.source}: no analytic scene to calibrate on")
+    with tqdm(total=total, unit="sample", unit_scale=True,
+              disable=args.quiet or None, desc=f"calibrate {cfg.name}",
+              file=sys.stderr, leave=False) as bar:  # fmt: skip
+        res = calibration.calibrate(
+            cfg, args.replications, samples, args.alpha, args.seed,
+            on_samples=bar.update,
+        )  # fmt: skip
+    with results.atomic_directory(out_dir) as tmp:
+        results.write_json(tmp / "results.json", {
+            "metadata": res.metadata, "results": res.rows, "power": res.power,
+            "p_values": res.p_values,
+        })  # fmt: skip
+        results.write_csv(tmp / "results.csv", res.rows, calibration.CSV_COLUMNS)
+        results.write_csv(tmp / "power.csv", res.power, calibration.POWER_COLUMNS)
+        plotted = plots.calibration_p_values(res.rows, res.p_values, tmp / "p_values")
+        if res.power:
+            plotted += plots.power_curves(res.power, tmp / "power")
+    print(calibration.format_report(res))
+    written = ["results.json", "results.csv", "power.csv"] + [p.name for p in plotted]
+    print(f"wrote {', '.join(written)} to {out_dir}/")
+    return 0
 
 
 def _compare(args) -> int:
@@ -578,6 +650,8 @@ def main(argv: list[str] | None = None) -> int:
             return _test(args)
         if args.command == "compare":
             return _compare(args)
+        if args.command == "calibrate":
+            return _calibrate(args)
     except _BadInput as err:
         print(f"mcrender: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -498,3 +498,78 @@ def shadow_roulette(rows: list[dict], stem: str | Path, title: str = "") -> list
         ax.axhline(1.0, color="k", lw=0.8)
     fig.suptitle(title or "roulette on shadow rays")
     return _save(fig, stem)
+
+
+def calibration_p_values(
+    rows: list[dict], p_values: dict, stem: str | Path, title: str = ""
+) -> list[Path]:
+    """One p-value histogram per calibrated row (``mcrender calibrate``): flat for a
+    calibrated test, piled near 0 for a biased row or a heavy tail's false
+    positives.  Each panel names the row's rejection rate and KS p-value."""
+    stem = Path(stem)
+    shown = [r for r in rows if not r["exact"]]
+    if not shown:
+        return []
+    cols = min(3, len(shown))
+    nrows = -(-len(shown) // cols)
+    fig, axes = plt.subplots(
+        nrows, cols, figsize=(4.2 * cols, 2.9 * nrows), layout="constrained",
+        squeeze=False,
+    )  # fmt: skip
+    bins = np.linspace(0.0, 1.0, 21)
+    colours = {
+        "unbiased": "tab:blue", "biased": "tab:red", "heavy-tailed": "tab:orange"
+    }  # fmt: skip
+    for ax, r in zip(axes.ravel(), shown, strict=False):
+        p = np.asarray(p_values[r["label"]], np.float64)
+        ax.hist(p, bins=bins, color=colours.get(r["kind"], "tab:grey"), alpha=0.85)
+        ax.axhline(p.size / 20, color="k", ls="--", lw=1)
+        ks = "-" if r["ks_p_value"] is None else f"{r['ks_p_value']:.2g}"
+        ax.set_title(
+            f"{r['label']}\n{r['kind']}: rate {r['rejection_rate']:.3f} "
+            f"(alpha {r['alpha']:g}), KS p {ks}",
+            fontsize=7,
+        )
+        ax.set_xlabel("p-value", fontsize=7)
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[len(shown) :]:
+        ax.set_visible(False)
+    fig.suptitle(
+        title or "p-values of the replicated bias test (dashed: uniform)", fontsize=9
+    )
+    return _save(fig, stem)
+
+
+def power_curves(power: list[dict], stem: str | Path, title: str = "") -> list[Path]:
+    """Measured rejection rate (Clopper-Pearson 95% interval) of the bias test
+    against the sample count for each FixedDepth(N) row, over the noncentral-t power
+    at the exact variance (lines)."""
+    from mcrender.stats.calibration import t_test_power
+
+    stem = Path(stem)
+    fig, ax = plt.subplots(figsize=(7.0, 4.4), layout="constrained")
+    labels = list(dict.fromkeys(p["label"] for p in power))
+    for i, label in enumerate(labels):
+        pts = [p for p in power if p["label"] == label]
+        n = np.array([p["n"] for p in pts], np.float64)
+        rate = np.array([p["rejection_rate"] for p in pts])
+        low = np.array([p["rate_ci_low"] for p in pts])
+        high = np.array([p["rate_ci_high"] for p in pts])
+        colour = f"C{i % 10}"
+        ax.errorbar(n, rate, yerr=[rate - low, high - rate], fmt="o", capsize=2,
+                    color=colour,
+                    label=f"{label} (bias {pts[0]['expected_bias']:+.3g})")  # fmt: skip
+        grid = np.geomspace(max(2.0, n.min() / 1.5), n.max() * 1.5, 100)
+        theory = t_test_power(pts[0]["expected_bias"], pts[0]["sd"], grid,
+                              pts[0]["alpha"])  # fmt: skip
+        ax.plot(grid, theory, color=colour, lw=1)
+    if power:
+        ax.axhline(power[0]["alpha"], color="k", ls=":", lw=1, label="alpha")
+    ax.set_xscale("log")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("samples per test n")
+    ax.set_ylabel("rejection rate (power)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.suptitle(title or "power of the bias test against a known bias", fontsize=9)
+    return _save(fig, stem)

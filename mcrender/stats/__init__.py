@@ -23,14 +23,18 @@ from .moments import (
 )
 from .tests import (
     Diagnostics,
+    TailIndex,
     TestResult,
+    batch_means_test,
     bias,
     diagnose,
     efficiency,
     holm,
     mean_test,
     mse,
+    paired_test,
     sidak,
+    tail_index,
     welch_test,
 )
 
@@ -57,6 +61,10 @@ __all__ = [
     "holm",
     "Diagnostics",
     "diagnose",
+    "TailIndex",
+    "tail_index",
+    "batch_means_test",
+    "paired_test",
     "bias",
     "mse",
     "efficiency",

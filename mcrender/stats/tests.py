@@ -12,6 +12,7 @@ compared to the reference with a relative tolerance meant for float32 estimators
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -35,6 +36,10 @@ __all__ = [
     "holm",
     "Diagnostics",
     "diagnose",
+    "TailIndex",
+    "tail_index",
+    "batch_means_test",
+    "paired_test",
     "bias",
     "mse",
     "efficiency",
@@ -81,6 +86,9 @@ class Diagnostics(NamedTuple):
         reliable: True where no check failed.
         reasons: Human-readable sentences, one per failed check (for a batch, one
             per check summarising the failing entries); empty when reliable.
+        tail_index: Hill estimate of the tail index of the samples (see
+            :func:`tail_index`); NaN when :func:`diagnose` was given moments only.
+        tail_index_stderr: Its asymptotic standard error (NaN without samples).
     """
 
     n: Any
@@ -89,6 +97,8 @@ class Diagnostics(NamedTuple):
     variance_rel_stderr: Any
     reliable: Any
     reasons: tuple[str, ...]
+    tail_index: Any = float("nan")
+    tail_index_stderr: Any = float("nan")
 
 
 def _out(x: Any) -> Any:
@@ -315,6 +325,9 @@ def diagnose(
     min_count: int = 100,
     max_share_threshold: float = 0.05,
     variance_rse_threshold: float = 0.1,
+    samples: Any | None = None,
+    tail_index_threshold: float = 4.0,
+    tail_index_level: float = 0.95,
 ) -> Diagnostics:
     """Judges whether the variance (hence the error bars) of an estimate is reliable.
 
@@ -342,6 +355,17 @@ def diagnose(
       It is shift invariant, so it also catches a heavy tail hidden by a large mean.
       For Pareto(1.5) at ``n = 1e5`` the smallest of 3000 simulated runs was 0.11.
 
+    * (only when ``samples`` are given) the Hill tail index of the samples
+      (:func:`tail_index`) is significantly below ``tail_index_threshold``
+      (default 4): the upper end of its two-sided ``tail_index_level`` (95%)
+      confidence interval, ``alpha_hat + z * se``, lies below 4, so the fourth
+      moment is infinite (below 2: the variance too).  Then the sample variance
+      converges slower than ``1/sqrt(n)`` (or not at all) and the t statistic is not
+      t-distributed at any practical ``n``.  A light tail (Gaussian, exponential,
+      bounded) gives a large or infinite estimate and never trips this check;
+      nor does a lattice tail (:attr:`TailIndex.discrete`), where Hill's estimator
+      is biased.
+
     Zero-variance data are considered reliable (an exact estimator), with NaN
     kurtosis and ``variance_rel_stderr == 0``.  These thresholds assume ``n >= 1e4``
     for typical estimators: a Gaussian needs ``n >~ 200`` and an exponential
@@ -354,6 +378,12 @@ def diagnose(
             ``sum(x**2)``.
         variance_rse_threshold: Largest acceptable relative standard error of the
             sample variance.
+        samples: Optional raw samples, the sample axis last and the batch shape of
+            ``m`` before it; enables the tail-index check (moments alone have no
+            order statistics).
+        tail_index_threshold: The tail index below which (significantly) the
+            samples count as too heavy-tailed for a t-test (4: infinite kurtosis).
+        tail_index_level: Confidence level of the tail index's interval.
 
     Returns:
         :class:`Diagnostics`; for a batch, ``reliable`` is an array and ``reasons``
@@ -374,7 +404,17 @@ def diagnose(
     checked = ~few & finite
     heavy = checked & ~(share <= max_share_threshold)
     noisy = checked & ~(rse <= variance_rse_threshold)
-    reliable = ~(few | nonfinite | heavy | noisy)
+    index = se_index = np.full(np.shape(n), np.nan)
+    fat = np.zeros(np.shape(n), dtype=bool)
+    if samples is not None:
+        ti = tail_index(samples)
+        index = np.broadcast_to(np.asarray(ti.index, np.float64), np.shape(n))
+        se_index = np.broadcast_to(np.asarray(ti.stderr, np.float64), np.shape(n))
+        z = _st.norm.isf((1.0 - _check_alpha(tail_index_level)) / 2.0)
+        with np.errstate(invalid="ignore"):
+            upper = index + z * se_index
+        fat = checked & (upper < tail_index_threshold) & ~np.asarray(ti.discrete)
+    reliable = ~(few | nonfinite | heavy | noisy | fat)
 
     batch = n.ndim > 0
     total = n.size
@@ -424,6 +464,20 @@ def diagnose(
                 f"sample variance has {float(rse):.0%} relative standard error "
                 f"(excess kurtosis {float(kurt):.3g}): error bars are unreliable"
             )
+    if fat.any():
+        i = _where_worst(-index, fat) if batch else ()
+        what = (
+            "the variance is infinite"
+            if index[i] + z * se_index[i] < 2.0
+            else "the fourth moment is infinite"
+        )
+        where = f"{int(fat.sum())} of {total} entries: " if batch else ""
+        at = f" (entry {i})" if batch else ""
+        reasons.append(
+            f"{where}Hill tail index {index[i]:.3g} ± {se_index[i]:.2g}{at}, "
+            f"significantly below {tail_index_threshold:g}: {what} (heavy tail), "
+            "the t-test is not calibrated"
+        )
     return Diagnostics(
         n=_out(n),
         kurtosis=_out(kurt),
@@ -431,7 +485,226 @@ def diagnose(
         variance_rel_stderr=_out(rse),
         reliable=_out(reliable),
         reasons=tuple(reasons),
+        tail_index=_out(index),
+        tail_index_stderr=_out(se_index),
     )
+
+
+class TailIndex(NamedTuple):
+    """Hill estimate of a tail index (see :func:`tail_index`).
+
+    Attributes:
+        index: ``alpha_hat``; ``inf`` for a tail with no spread among the largest
+            deviations (bounded data), NaN when too few samples deviate at all.
+        stderr: Asymptotic standard error ``alpha_hat / sqrt(k)``.
+        k: Number of order statistics used.
+        discrete: True where fewer than half of the ``k + 1`` largest deviations
+            are distinct values (a lattice tail, e.g. integer counts or one value
+            per path length): Hill's estimator assumes a continuous tail and is
+            biased low there (a geometric count reads ~1.4), so :func:`diagnose`
+            does not use it.
+    """
+
+    index: Any
+    stderr: Any
+    k: Any
+    discrete: Any = False
+
+
+#: Fewest order statistics a tail-index estimate is made from.
+MIN_TAIL_K = 10
+
+
+def tail_k(n: int) -> int:
+    """Order statistics :func:`tail_index` uses by default: ``ceil(sqrt(n))``, at
+    least :data:`MIN_TAIL_K` (k = 100 of 1e4 samples, 1000 of 1e6)."""
+    return max(MIN_TAIL_K, math.ceil(math.sqrt(n)))
+
+
+def tail_index(samples: Any, k: int | None = None) -> TailIndex:
+    """Estimates the tail index of samples with the Hill estimator.
+
+    A distribution has tail index ``alpha`` when ``P(|X| > x) ~ C x^-alpha``: its
+    moments of order below ``alpha`` are finite, those above infinite (the variance
+    is finite iff ``alpha > 2``, the fourth moment iff ``alpha > 4``).  With
+    ``y = |x - median(x)|`` (both tails, centred: a shift does not move the tail but
+    biases the estimate at finite ``n``) and ``y_(1) >= ... >= y_(n)`` its order
+    statistics, Hill's estimator is
+
+        1 / alpha_hat = (1/k) sum_{i=1}^{k} ln(y_(i) / y_(k+1)),
+
+    asymptotically normal with standard error ``alpha_hat / sqrt(k)`` (Hill 1975;
+    Hall 1982) when ``k -> inf`` and ``k / n -> 0``.  The default
+    ``k = ceil(sqrt(n))`` (:func:`tail_k`) is the usual compromise between the
+    variance (small k) and the bias from the body of the distribution (large k).
+
+    For a light tail the estimate is large and grows with ``n`` (about ``u**2`` for
+    a Gaussian, ``u`` for an exponential, ``u`` the threshold ``y_(k+1)`` in units of
+    the scale: ~7 and ~5 at ``n = 1e4``); a bounded or discrete tail whose ``k + 1``
+    largest deviations are all equal gives ``inf``.  Where fewer than ``k + 1``
+    deviations are positive (a mostly constant sample), ``k`` is reduced to the
+    positive ones less one; below :data:`MIN_TAIL_K` the estimate is NaN.
+
+    Args:
+        samples: Array ``[..., n]``, the sample axis last (vectorised over the rest).
+        k: Order statistics to use (default :func:`tail_k` of ``n``).
+
+    Returns:
+        :class:`TailIndex` with the batch shape.
+
+    References:
+        B. M. Hill, "A simple general approach to inference about the tail of a
+        distribution", Annals of Statistics 3(5), 1163-1174, 1975.
+        P. Hall, "On some simple estimates of an exponent of regular variation",
+        J. Royal Statistical Society B 44(1), 37-42, 1982.
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    if x.ndim == 0 or x.shape[-1] < 2:
+        raise ValueError("tail_index: samples need a sample axis (last) of length >= 2")
+    n = x.shape[-1]
+    k_max = tail_k(n) if k is None else int(k)
+    if not 1 <= k_max < n:
+        raise ValueError(f"tail_index: k must lie in [1, n), got {k_max} for n = {n}")
+    y = np.abs(x - np.median(x, axis=-1, keepdims=True))
+    top = -np.sort(-np.partition(y, n - k_max - 1, axis=-1)[..., n - k_max - 1 :])
+    positive = np.sum(y > 0, axis=-1)
+    kk = np.minimum(k_max, positive - 1)
+    ok = kk >= min(MIN_TAIL_K, k_max)
+    kk_safe = np.where(ok, kk, 1)
+    threshold = np.take_along_axis(top, kk_safe[..., None], axis=-1)
+    rank = np.arange(k_max + 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        logs = np.log(top[..., :-1] / threshold)
+        logs = np.where(rank[:-1] < kk_safe[..., None], logs, 0.0)
+        h = np.sum(logs, axis=-1) / kk_safe
+        alpha = np.where(h > 0, 1.0 / h, np.inf)
+        se = alpha / np.sqrt(kk_safe)
+    alpha = np.where(ok, alpha, np.nan)
+    se = np.where(ok, se, np.nan)
+    distinct = 1 + np.sum(np.diff(top, axis=-1) != 0, axis=-1)
+    return TailIndex(
+        index=_out(alpha),
+        stderr=_out(se),
+        k=_out(np.where(ok, kk, 0)),
+        discrete=_out(2 * distinct < k_max + 1),
+    )
+
+
+def _sample_moments(x: np.ndarray) -> Moments:
+    """Float64 moments of samples along the last axis, on the host (numpy)."""
+    x = np.asarray(x, dtype=np.float64)
+    mean = x.mean(axis=-1)
+    d = x - mean[..., None]
+    d2 = d * d
+    return Moments(
+        count=np.full(mean.shape, float(x.shape[-1])),
+        mean=mean,
+        m2=d2.sum(-1),
+        m3=(d2 * d).sum(-1),
+        m4=(d2 * d2).sum(-1),
+        min=x.min(-1),
+        max=x.max(-1),
+    )
+
+
+def batch_means_test(
+    samples: Any,
+    reference: Any,
+    batches: int = 32,
+    alpha: float = 1e-4,
+    *,
+    rtol: float = 1e-5,
+    atol: float = 0.0,
+) -> TestResult:
+    """Tests the mean of a *correlated* sequence against a reference (batch means).
+
+    The sequence ``x_1 .. x_n`` (e.g. a Markov chain) is cut into ``B`` contiguous
+    batches of ``b = n // B`` samples (the last ``n - B b`` are dropped); when ``b``
+    is much longer than the correlation time the batch means are nearly independent
+    and nearly normal, and a Student t-test on them with ``B - 1`` degrees of
+    freedom is calibrated.  The plain t-test on correlated samples is not: for an
+    AR(1) chain with coefficient ``phi`` its standard error is too small by
+    ``sqrt((1 + phi) / (1 - phi))`` (4.4 at ``phi = 0.9``).  Few batches cost
+    power (``B - 1`` degrees of freedom), too few samples per batch cost
+    calibration; ``B`` of 20-50 is the usual choice (Schmeiser 1982).  Zero-variance
+    batch means are handled as in :func:`mean_test`.
+
+    Args:
+        samples: Array ``[..., n]``, the sequence along the last axis.
+        reference: Known expected value, broadcastable to the batch shape.
+        batches: ``B``, at least 2 and at most ``n``.
+        alpha: Level of the test.
+        rtol, atol: Tolerances of the zero-variance comparison.
+
+    Returns:
+        :class:`TestResult` with method ``"batch-means-t"``.
+
+    References:
+        B. Schmeiser, "Batch size effects in the analysis of simulation output",
+        Operations Research 30(3), 556-568, 1982.
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    if x.ndim == 0:
+        raise ValueError("batch_means_test: samples need a sample axis (last)")
+    n = x.shape[-1]
+    if int(batches) != batches or not 2 <= batches <= n:
+        raise ValueError(
+            f"batch_means_test: batches must be an integer in [2, n = {n}], got "
+            f"{batches}"
+        )
+    b = n // int(batches)
+    means = x[..., : b * int(batches)].reshape(x.shape[:-1] + (int(batches), b))
+    result = mean_test(
+        _sample_moments(means.mean(axis=-1)), reference, alpha, rtol=rtol, atol=atol
+    )
+    return result._replace(method=result.method.replace("student-t", "batch-means-t"))
+
+
+def paired_test(
+    x: Any,
+    y: Any,
+    alpha: float = 1e-4,
+    *,
+    rtol: float = 1e-5,
+    atol: float = 0.0,
+) -> TestResult:
+    """Tests whether two estimators run on *shared random numbers* have equal means.
+
+    Samples ``x_i`` and ``y_i`` are paired: they used the same random numbers (our
+    estimators given the same seed read the same stream addresses (seed, query,
+    sample, bounce), so sample ``i`` of two configurations starts from the same
+    uniforms).  The test is a one-sample t-test of ``d_i = x_i - y_i`` against 0, with
+    ``n - 1`` degrees of freedom.  Its standard error is
+    ``sqrt((var x + var y - 2 cov(x, y)) / n)``: when the estimators are strongly
+    positively correlated it is far smaller than Welch's ``sqrt((var x + var y) /
+    n)``, so a small difference of means is detected with far fewer samples.  It is
+    only valid for paired samples (independent ones lose ``n - 1`` degrees of freedom
+    of Welch for nothing).  Where every difference is (nearly) the same the pair is
+    reported ``exact`` as in :func:`mean_test`.
+
+    Args:
+        x: Samples ``[..., n]`` of the first estimator (sample axis last).
+        y: Samples of the second, same shape, paired with ``x`` element by element.
+        alpha: Level of the test.
+        rtol, atol: Tolerances of the zero-variance comparison (relative to the
+            larger mean of ``x`` and ``y``).
+
+    Returns:
+        :class:`TestResult` whose ``estimate`` is ``mean(x) - mean(y)``, method
+        ``"paired-t"``.
+    """
+    a = np.asarray(x, dtype=np.float64)
+    b = np.asarray(y, dtype=np.float64)
+    if a.shape != b.shape or a.ndim == 0:
+        raise ValueError(
+            f"paired_test: x and y must have the same shape with a sample axis, got "
+            f"{a.shape} and {b.shape}"
+        )
+    scale = np.maximum(np.abs(a.mean(-1)), np.abs(b.mean(-1)))
+    result = mean_test(
+        _sample_moments(a - b), 0.0, alpha, rtol=0.0, atol=atol + rtol * scale
+    )
+    return result._replace(method=result.method.replace("student-t", "paired-t"))
 
 
 def bias(m: Moments, reference: Any) -> Any:

@@ -123,3 +123,15 @@ def test_failed_run_keeps_previous_results(tmp_path):
 
 def test_embedded_quickstart_is_listed():
     assert "quickstart" in cli.embedded_configs()
+
+
+def test_test_command_reports_alpha_n_and_detectable_bias(tmp_path, capsys):
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL)
+    assert cli.main(["test", str(cfg), "-q"]) == 0
+    out = capsys.readouterr().out
+    lines = [x for x in out.splitlines() if x.startswith(("PASS", "FAIL"))]
+    assert len(lines) == 3 and all("n = 3000" in x for x in lines)
+    assert all("detectable |bias| >=" in x for x in lines)
+    # one Sidak split over the config's 3 rows: 1 - (1 - 1e-4)^(1/3)
+    assert "alpha = 0.0001 (Sidak split, 3.33e-05 per test)" in out

@@ -188,3 +188,112 @@ def test_bias_mse_efficiency() -> None:
     np.testing.assert_array_equal(
         T.efficiency(np.array([1.0, 0.0]), np.array([2.0, 1.0])), [0.5, np.inf]
     )
+
+
+# --- tail index, batch means, paired test -------------------------------------------
+
+
+@pytest.mark.parametrize("index", [1.5, 3.0])
+def test_tail_index_recovers_pareto(index: float) -> None:
+    # Lomax (Pareto II) samples: P(X > x) = (1 + x)^-index; centred at the median
+    # the Hill estimate is slightly low at n = 1e5 (k = 317); within 3 stderr + 15%.
+    rng = np.random.default_rng(41)
+    x = rng.pareto(index, size=100_000)
+    ti = T.tail_index(x)
+    assert ti.k == 317 and not ti.discrete
+    assert ti.stderr == pytest.approx(ti.index / np.sqrt(317))
+    assert abs(ti.index - index) < 3 * ti.stderr + 0.15 * index, ti
+    # negative control: a tail index 3 sample must not be read as index 1.5
+    other = T.tail_index(rng.pareto(3.0 if index == 1.5 else 1.5, size=100_000))
+    assert abs(other.index - index) > 3 * other.stderr + 0.15 * index
+
+
+def test_tail_index_light_and_degenerate() -> None:
+    rng = np.random.default_rng(42)
+    g = T.tail_index(rng.normal(size=(20, 10_000)))
+    assert np.all(g.index > 6.0) and not np.any(g.discrete)  # ~9 at n = 1e4
+    e = T.tail_index(rng.exponential(size=(20, 10_000)))
+    assert np.all(e.index - 1.96 * e.stderr > 2.5)
+    assert np.isnan(T.tail_index(np.full(1000, 3.0)).index)  # no deviation at all
+    bounded = T.tail_index(np.r_[np.zeros(500), np.ones(500)])
+    assert bounded.index == np.inf and bounded.discrete
+    geometric = T.tail_index(rng.geometric(0.9, size=10_000).astype(float))
+    assert geometric.discrete
+    with pytest.raises(ValueError, match="k must lie"):
+        T.tail_index(np.arange(10.0), k=10)
+
+
+def test_diagnose_tail_index_check() -> None:
+    rng = np.random.default_rng(43)
+    x = rng.pareto(3.0, size=(8, 10_000))  # finite variance, infinite kurtosis
+    m = np_moments(x, axis=1)
+    with_samples = T.diagnose(m, samples=x)
+    assert not np.any(with_samples.reliable)
+    assert any("Hill tail index" in r for r in with_samples.reasons)
+    assert np.all(with_samples.tail_index < 4.0)
+    moments_only = T.diagnose(m)  # old callers: no tail index, same other fields
+    assert np.all(np.isnan(moments_only.tail_index))
+    assert not any("Hill" in r for r in moments_only.reasons)
+    # negative control: light tails pass with the tail-index check on
+    y = rng.normal(size=(8, 10_000))
+    light = T.diagnose(np_moments(y, axis=1), samples=y)
+    assert np.all(light.reliable) and np.all(light.tail_index > 4.0)
+
+
+def _ar1(rng, phi: float, shape: tuple[int, int]) -> np.ndarray:
+    """AR(1) chains x_t = phi x_{t-1} + e_t started in the stationary law (mean 0)."""
+    e = rng.normal(size=shape)
+    x = np.empty(shape)
+    x[:, 0] = e[:, 0] / np.sqrt(1.0 - phi * phi)
+    for t in range(1, shape[1]):
+        x[:, t] = phi * x[:, t - 1] + e[:, t]
+    return x
+
+
+def test_batch_means_calibrated_on_ar1_where_plain_t_is_not() -> None:
+    # 400 AR(1) chains (phi = 0.9, correlation time ~19) of 10^4 steps, alpha = 0.05:
+    # the batch-means test (20 batches of 500) must reject at a rate consistent with
+    # alpha (exact binomial test at level 1e-3); the plain t-test, whose standard
+    # error is sqrt(19) too small, rejects most chains (negative control).
+    rng = np.random.default_rng(44)
+    x = _ar1(rng, 0.9, (400, 10_000))
+    bm = T.batch_means_test(x, 0.0, batches=20, alpha=0.05)
+    assert bm.method == "batch-means-t" and bm.p_value.shape == (400,)
+    k = int(np.sum(bm.reject))
+    assert st.binomtest(k, 400, 0.05).pvalue > 1e-3, k
+    plain = T.mean_test(np_moments(x, axis=1), 0.0, alpha=0.05)
+    assert np.mean(plain.reject) > 0.5
+    # on iid data it matches the t-test on the batch means themselves
+    z = rng.normal(size=1000)
+    r = T.batch_means_test(z, 0.0, batches=10, alpha=0.05)
+    ref = st.ttest_1samp(z.reshape(10, 100).mean(axis=1), 0.0)
+    assert r.p_value == pytest.approx(ref.pvalue, rel=1e-8)
+    with pytest.raises(ValueError, match="batches"):
+        T.batch_means_test(z, 0.0, batches=1)
+
+
+def test_paired_test_far_more_powerful_with_shared_random_numbers() -> None:
+    # Two "estimators" of the same uniforms u: f(u) = exp(u) and f(u) + 0.01 u;
+    # means differ by 0.005, var f ~ 0.24.  Welch at n = 2000 has power ~ 0.07 at
+    # alpha = 0.01; the paired test, on differences of variance ~ 8e-6, ~1.
+    rng = np.random.default_rng(45)
+    u = rng.random((200, 2000))
+    x, y = np.exp(u), np.exp(u) + 0.01 * u
+    paired = T.paired_test(x, y, alpha=0.01)
+    welch = T.welch_test(np_moments(x, axis=1), np_moments(y, axis=1), alpha=0.01)
+    assert paired.method == "paired-t"
+    assert np.mean(paired.reject) > 0.99
+    assert np.mean(welch.reject) < 0.2
+    np.testing.assert_allclose(paired.estimate, x.mean(1) - y.mean(1))
+    ref = st.ttest_rel(x[0], y[0])
+    assert paired.p_value[0] == pytest.approx(ref.pvalue, rel=1e-6)
+    # negative control under the null: equal means, shared numbers -> calibrated
+    null = T.paired_test(np.exp(u), np.exp(u) + 0.01 * (u - 0.5), alpha=0.05)
+    assert st.binomtest(int(np.sum(null.reject)), 200, 0.05).pvalue > 1e-3
+    # identical samples are exact and not rejected; a constant offset is rejected
+    same = T.paired_test(x[0], x[0])
+    assert same.exact and not same.reject
+    off = T.paired_test(x[0], x[0] + 1.0)
+    assert off.exact and off.reject
+    with pytest.raises(ValueError, match="same shape"):
+        T.paired_test(x[0], y[0, :10])
