@@ -186,6 +186,11 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-spp", type=int, default=512)
     ap.add_argument("--ref-renders", type=int, default=8)
     ap.add_argument("--lanes", type=int, default=None, help="harness lanes")
+    ap.add_argument(
+        "--baseline-triangles", action="store_true",
+        help="also render, interleaved, the same scene with every triangle tested on "
+        "its own (mesh.from_arrays(pair_quads=False)): the gain of parallelograms",
+    )  # fmt: skip
     ap.add_argument("--save", type=Path, help="directory for the images (.npy/.npz)")
     ap.add_argument("--json", type=Path, help="write every figure to this file")
     args = ap.parse_args(argv)
@@ -207,12 +212,20 @@ def main(argv=None) -> int:
         f"{jax.devices()[0].platform}, {os.cpu_count()} CPUs"
     )
 
+    unpaired = None
+    if args.baseline_triangles:
+        s = loaded.scene
+        unpaired = mesh.from_arrays(
+            np.stack([s.v0, s.v0 + s.e1, s.v0 + s.e2], 1), s.albedo, s.emission,
+            pair_quads=False,
+        )  # fmt: skip
+        render(est, unpaired, cam, params, args.spp, seed=args.seed, **kw)
     warm = render(est, loaded.scene, cam, params, args.spp, seed=args.seed, **kw)
     print(f"warm-up: compile {warm.compile_seconds:.1f} s, run {warm.seconds:.2f} s")
     if mi is not None:
         mi.ask(cmd="time", spp=args.spp, seed=args.seed)  # compiles its kernels
 
-    ours, mitsuba_s = [], []
+    ours, mitsuba_s, baseline = [], [], []
     images = []
     for r in range(args.repeats):
         seed = args.seed + 1 + r
@@ -223,10 +236,18 @@ def main(argv=None) -> int:
             f"  repeat {r}: mcrender {img.paths_per_second / 1e6:.3f} M paths/s "
             f"{img.rays_per_second / 1e6:.3f} M rays/s"
         )
+        if unpaired is not None:
+            b = render(est, unpaired, cam, params, args.spp, seed=seed, **kw)
+            baseline.append(b.paths_per_second)
+            line += f" | triangles only {b.paths_per_second / 1e6:.3f} M paths/s"
         if mi is not None:
             sec = mi.ask(cmd="time", spp=args.spp, seed=seed)["seconds"]
             mitsuba_s.append(sec)
-            line += f" | mitsuba {args.size**2 * args.spp / sec / 1e6:.3f} M paths/s"
+            mi_pps = args.size**2 * args.spp / sec
+            line += (
+                f" | mitsuba {mi_pps / 1e6:.3f} M paths/s "
+                f"(ratio {img.paths_per_second / mi_pps:.3f})"
+            )
         print(line, flush=True)
 
     pps = statistics.median(i.paths_per_second for i in ours)
@@ -243,6 +264,15 @@ def main(argv=None) -> int:
         "lane_occupancy": statistics.median(i.result.lane_occupancy for i in ours),
         "compile_seconds": warm.compile_seconds,
     }
+    if baseline:
+        gains = [i.paths_per_second / b for i, b in zip(ours, baseline, strict=True)]
+        fig["triangles_only_paths_per_second"] = statistics.median(baseline)
+        fig["gain_over_triangles_only"] = statistics.median(gains)
+        print(
+            f"triangles only: {statistics.median(baseline) / 1e6:.3f} M paths/s; "
+            f"parallelograms / triangles (median of per-repeat ratios) "
+            f"{fig['gain_over_triangles_only']:.3f}"
+        )
     print(
         f"mcrender: {pps / 1e6:.3f} M paths/s, {rps / 1e6:.3f} M rays/s "
         f"(median of {args.repeats}; {rays_per_path:.3f} rays/path, "
@@ -260,6 +290,10 @@ def main(argv=None) -> int:
             mitsuba_rays_per_path=mi_rpp,
             mitsuba_rays_per_second=mi_pps * mi_rpp,
             ratio_paths_per_second=pps / mi_pps,
+            ratio_paths_per_second_per_repeat=statistics.median(
+                i.paths_per_second * sec / args.size**2 / args.spp
+                for i, sec in zip(ours, mitsuba_s, strict=True)
+            ),
             ratio_rays_per_second=rps / (mi_pps * mi_rpp),
         )
         print(
@@ -268,10 +302,15 @@ def main(argv=None) -> int:
             f"({mi_rpp:.3f} rays/path)"
         )
         print(
-            f"ratio mcrender / mitsuba: paths/s {pps / mi_pps:.3f}, "
+            f"ratio mcrender / mitsuba: paths/s {pps / mi_pps:.3f} (median of "
+            f"per-repeat ratios {fig['ratio_paths_per_second_per_repeat']:.3f}), "
             f"rays/s {fig['ratio_rays_per_second']:.3f}"
         )
 
+        if args.ref_renders < 2:
+            print("image agreement not checked (--ref-renders < 2)")
+            mi.close()
+            return _finish(args, fig, images)
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "ref.npz"
             mi.ask(
@@ -319,6 +358,11 @@ def main(argv=None) -> int:
             args.save.mkdir(parents=True, exist_ok=True)
             np.savez(args.save / "mitsuba_reference.npz", mean=ref_mean, stderr=ref_se)
         mi.close()
+    return _finish(args, fig, images)
+
+
+def _finish(args, fig: dict, images) -> int:
+    """Write the images (--save) and the figures (--json)."""
     if args.save is not None:
         args.save.mkdir(parents=True, exist_ok=True)
         np.savez(

@@ -230,6 +230,7 @@ def _tables(
     *,
     require_emitter: bool,
     where: str,
+    pair_quads: bool = True,
 ) -> TriangleScene:
     """Every table of a TriangleScene from validated, oriented, non-degenerate input."""
     v0 = vertices[:, 0]
@@ -270,6 +271,7 @@ def _tables(
         light_cdf = np.ones((len(LIGHT_SELECTION), 1))
 
     scale = max(1.0, float(np.abs(vertices).max()))
+    rows, prim_tris, tri_prim = intersection_table(vertices, pair=pair_quads)
     f32 = jnp.float32
     return TriangleScene(
         v0=jnp.asarray(v0, f32),
@@ -285,7 +287,93 @@ def _tables(
         light_pmf=jnp.asarray(light_pmf, f32),
         eps_offset=jnp.asarray(1e-4 * scale, f32),
         total_area=jnp.asarray(total_area, f32),
+        rows=jnp.asarray(rows, f32),
+        prim_tris=jnp.asarray(prim_tris, jnp.int32),
+        tri_prim=jnp.asarray(tri_prim, jnp.int32),
     )
+
+
+#: Two triangles sharing an edge form a parallelogram when their opposite corners r, s
+#: and the edge's ends p, q satisfy |r + s - p - q| <= this times the scene scale.
+PARALLELOGRAM_TOL = 1e-7
+
+
+def _parallelogram_pairs(vertices: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Greedy pairs (t1, t2, c1, c2) of triangles that share an edge and together are a
+    parallelogram; c1 is the corner of t1 opposite the edge, c2 the corner of t2."""
+    scale = max(1.0, float(np.abs(vertices).max()))
+    edges: dict[tuple, list[tuple[int, int]]] = {}
+    keys = [[tuple(c) for c in tri] for tri in vertices.tolist()]
+    for t, tri in enumerate(keys):
+        for c in range(3):  # the edge opposite corner c
+            a, b = tri[(c + 1) % 3], tri[(c + 2) % 3]
+            edges.setdefault((min(a, b), max(a, b)), []).append((t, c))
+    paired = np.zeros(len(vertices), bool)
+    pairs = []
+    for (a, b), sharing in edges.items():
+        if len(sharing) != 2:
+            continue
+        (t1, c1), (t2, c2) = sharing
+        if t1 == t2 or paired[t1] or paired[t2]:
+            continue
+        gap = vertices[t1, c1] + vertices[t2, c2] - np.asarray(a) - np.asarray(b)
+        if np.abs(gap).max() <= PARALLELOGRAM_TOL * scale:
+            paired[[t1, t2]] = True
+            pairs.append((t1, t2, c1, c2))
+    return pairs
+
+
+def intersection_table(vertices, pair: bool = True):
+    """The primitives that rays are tested against, as rows for ``triangles._test``.
+
+    Two triangles that share an edge and form a parallelogram are tested as *one*
+    parallelogram (half the tests for meshes of quads, such as the Cornell box: every
+    one of its 36 triangles pairs up); the others as triangles.  Each primitive is an
+    origin p and edges a, b, hit where p + b1 a + b2 b with b1, b2 >= 0 and
+    max(b1, b2) + s min(b1, b2) <= 1: s = 1 for a triangle (b1 + b2 <= 1), s = 0 for a
+    parallelogram.  Computed in float64 on the host (the Havel–Herout rows of
+    ``triangles``), then stored in float32.
+
+    Args:
+        vertices: [T, 3, 3] oriented triangles.
+        pair: False tests every triangle on its own (the baseline of the benchmark).
+
+    Returns:
+        ``rows`` [13, P] (p, n0 = a x b, n1 = (b x n0)/|n0|², n2 = (n0 x a)/|n0|², s),
+        ``prim_tris`` int32 [2, P] (the triangle hit where b1 >= b2, and where b2 > b1),
+        ``tri_prim`` int32 [T] (the primitive each triangle belongs to).
+    """
+    v = np.asarray(vertices, np.float64)
+    n_tri = len(v)
+    pairs = _parallelogram_pairs(v) if pair else []
+    in_pair = np.zeros(n_tri, bool)
+    origin, edge_a, edge_b, shape, tris = [], [], [], [], []
+    for t1, t2, c1, c2 in pairs:
+        # the shared edge runs p -> q; t1 = (p, r, q) holds b1 >= b2, t2 = (p, q, s)
+        p = v[t1, (c1 + 1) % 3]
+        origin.append(p)
+        edge_a.append(v[t1, c1] - p)
+        edge_b.append(v[t2, c2] - p)
+        shape.append(0.0)
+        tris.append((t1, t2))
+        in_pair[[t1, t2]] = True
+    for t in np.flatnonzero(~in_pair):
+        origin.append(v[t, 0])
+        edge_a.append(v[t, 1] - v[t, 0])
+        edge_b.append(v[t, 2] - v[t, 0])
+        shape.append(1.0)
+        tris.append((t, t))
+    o, a, b = np.array(origin), np.array(edge_a), np.array(edge_b)
+    n0 = np.cross(a, b)
+    inv = 1.0 / np.sum(n0 * n0, axis=1, keepdims=True)
+    n1 = np.cross(b, n0) * inv
+    n2 = np.cross(n0, a) * inv
+    rows = np.concatenate([o.T, n0.T, n1.T, n2.T, np.array(shape)[None]], axis=0)
+    prim_tris = np.array(tris, np.int64).T
+    tri_prim = np.empty(n_tri, np.int64)
+    for i, (t1, t2) in enumerate(tris):
+        tri_prim[[t1, t2]] = i
+    return rows, prim_tris, tri_prim
 
 
 def _rgb_rows(value, n: int, name: str) -> np.ndarray:
@@ -306,7 +394,13 @@ def _rgb_rows(value, n: int, name: str) -> np.ndarray:
 
 
 def from_arrays(
-    vertices, albedo, emission, normals=None, *, require_emitter: bool = False
+    vertices,
+    albedo,
+    emission,
+    normals=None,
+    *,
+    require_emitter: bool = False,
+    pair_quads: bool = True,
 ) -> TriangleScene:
     """A :class:`TriangleScene` from world-space triangles and their materials.
 
@@ -324,6 +418,8 @@ def from_arrays(
             re-wound (v1 and v2 swapped).  Without them the winding decides.
         require_emitter: raise when no triangle emits (otherwise one dummy light
             entry with zero probability is stored).
+        pair_quads: test pairs of triangles that form a parallelogram as one
+            primitive (:func:`intersection_table`); False: every triangle alone.
 
     Returns:
         The scene; float32 arrays, ``emitters`` int32.
@@ -368,6 +464,7 @@ def from_arrays(
         tris.emission,
         require_emitter=require_emitter,
         where=where,
+        pair_quads=pair_quads,
     )
 
 

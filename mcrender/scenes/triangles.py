@@ -16,16 +16,21 @@ Layout (what runs, and why)
 
 Every function here is written for *one* ray and runs under ``vmap`` (lanes = rays).
 
-* **Per-triangle rows, derived lazily.**  :func:`_rows` turns the scene's ``v0``,
-  ``e1``, ``e2`` into a [12, T] table (structure of arrays): ``v0``, ``n0 = e1 x e2``,
-  ``n1 = (e2 x n0) / |n0|^2``, ``n2 = (n0 x e1) / |n0|^2`` (the precomputed form of
-  Möller–Trumbore of Havel & Herout 2010, evaluated relative to ``v0``).  With
-  ``r = o - v0``: ``det = d . n0``, ``t = -(r . n0) / det`` and, with
-  ``P = det r + (-(r . n0)) d``, ``b1 = (P . n1) / det``, ``b2 = (P . n2) / det`` --
-  the barycentrics of Möller–Trumbore, from 21 multiply-adds and one division.  The
-  table is computed inside the traced function from the existing fields (T-sized
-  work, hoisted out of the harness loop by XLA): ``TriangleScene`` has no new field
-  and ``mesh.from_arrays`` is unchanged.
+* **Parallelograms.**  Two triangles that share an edge and together form a
+  parallelogram (any mesh made of quads: every one of the Cornell box's 36 triangles
+  pairs up into 18 rectangles) are tested as *one* primitive: the same test with the
+  condition max(b1, b2) <= 1 instead of b1 + b2 <= 1, and the triangle hit read from
+  which side of the shared diagonal the point lies on (b1 >= b2 or not).  Half the
+  tests; the pairs are found on the host by ``mesh.intersection_table`` (shared edge,
+  opposite corners r, s with r + s = p + q to 1e-7 of the scene scale).
+* **Per-primitive rows, precomputed.**  ``TriangleScene.rows`` is a [13, P] table
+  (structure of arrays): origin ``p``, ``n0 = a x b``, ``n1 = (b x n0) / |n0|^2``,
+  ``n2 = (n0 x a) / |n0|^2`` (the precomputed form of Möller–Trumbore of Havel &
+  Herout 2010, evaluated relative to ``p``; computed in float64 on the host) and the
+  shape ``s`` (1: triangle, 0: parallelogram).  With ``r = o - p``: ``det = d . n0``,
+  ``t = -(r . n0) / det`` and, with ``P = det r + (-(r . n0)) d``,
+  ``b1 = (P . n1) / det``, ``b2 = (P . n2) / det`` -- the barycentrics of
+  Möller–Trumbore, from 21 multiply-adds and one division.
 * **A loop over triangles, vectorised over rays.**  ``fori_loop`` over the table
   (``_UNROLL`` triangles per iteration), so every op is an elementwise op on [rays]
   vectors; no [rays, T] array is materialised and nothing reduces over a length-3
@@ -39,7 +44,7 @@ Every function here is written for *one* ray and runs under ``vmap`` (lanes = ra
   hold at most 64 triangles (b <= 6): within a block, two candidates whose t agree in
   all but the last b mantissa bits (a relative 2^(b-23) <= 7.6e-6, far below
   ``eps_offset``) are ordered by index; across blocks the exact t decides.  The
-  Cornell box (36 triangles) is one block.
+  Cornell box (18 primitives) is one block.
 * **Visibility** is the same loop with a boolean OR as the carry.
 
 Measured (shared 2-vCPU AMD EPYC, AVX-512, load 2-5 from other jobs; jax 0.10.2 CPU;
@@ -70,6 +75,9 @@ loop, two passes (exact t_min, then its index)              no gain      --
 loop, key min, unroll 1 (4, 9, 12: 15.6, 16.6, 14.6)        10.6        --
 loop, key min, fully unrolled (36)                           0.55       25-30
 loop, key min, 16-triangle blocks (3 exact merges)           6.1         --
+-- later, benchmarks/bench_triangles.py (2^18 rays x 4) --
+loop, key min, 36 triangles                                  31.6        31.2
+**same loop, 18 parallelograms** (this)                     **50.6**    **43.2**
 visibility division-free (sign-folded comparisons)           --        no gain
 visibility unroll 6 (12, 18, 36: 30.9, 31.6, 35.2)           --        25.2
 =========================================================  ==========  ==========
@@ -96,7 +104,8 @@ Epsilon policy (written down, tested):
   ``eps_offset = 1e-4 * scene_scale`` (``scene_scale`` = largest coordinate magnitude,
   at least 1): far above float32 rounding of the hit point (~1e-7 * scale), far below
   any feature of the scenes (the Cornell box's smallest gap is 0.01).  No acne.
-* The origin's own triangle is excluded from the test (``skip`` primitive), so a ray
+* The origin's own triangle (with the parallelogram it belongs to) is excluded from
+  the test (``skip``), so a ray
   never re-hits the triangle it leaves even at grazing angles.
 * Barycentric tests are inclusive with a margin of 1e-6 (relative), so a ray through a
   shared edge hits one of the two triangles: no light leaks through edges.
@@ -155,6 +164,11 @@ class TriangleScene(NamedTuple):
     light_pmf: jax.Array  # [3, T] probability of choosing triangle t as the light
     eps_offset: jax.Array  # [] origin offset of rays leaving a surface
     total_area: jax.Array  # []
+    # what rays are tested against (mesh.intersection_table): P <= T primitives, each a
+    # triangle or a parallelogram made of two triangles
+    rows: jax.Array  # [13, P] origin, n0, n1, n2 (Havel-Herout rows), shape s
+    prim_tris: jax.Array  # int32 [2, P] triangle hit where b1 >= b2 / where b2 > b1
+    tri_prim: jax.Array  # int32 [T] primitive of each triangle
 
 
 def _selection_index(selection: str) -> int:
@@ -175,21 +189,18 @@ def _dot3(a, b):
 
 
 def _rows(scene: TriangleScene, multiple: int = 1):
-    """[12, T'] per-triangle rows v0, n0, n1, n2 (see the module docstring), T padded
-    to a multiple of ``multiple`` with all-zero rows (det = 0: never hit)."""
-    v0, e1, e2 = scene.v0, scene.e1, scene.e2
-    n0 = jnp.cross(e1, e2)
-    inv = 1.0 / jnp.sum(n0 * n0, axis=-1, keepdims=True)
-    n1 = jnp.cross(e2, n0) * inv
-    n2 = jnp.cross(n0, e1) * inv
-    rows = jnp.concatenate([v0.T, n0.T, n1.T, n2.T], axis=0)
+    """[13, P'] rows of the intersection primitives (see the module docstring), P
+    padded to a multiple of ``multiple`` with all-zero rows (det = 0: never hit)."""
+    rows = scene.rows
     pad = -rows.shape[1] % multiple
     return jnp.pad(rows, ((0, 0), (0, pad))) if pad else rows
 
 
 def _test(c, o, d):
-    """(t, hit) of the ray (o, d) (component tuples) against the triangle(s) of rows
-    ``c`` (each row a scalar or an array): Möller–Trumbore's t and barycentric test."""
+    """(t, hit, b1, b2) of the ray (o, d) (component tuples) against the primitive(s)
+    of rows ``c`` (each row a scalar or an array): Möller–Trumbore's t and barycentric
+    test, b1 + b2 <= 1 for a triangle (shape c[12] = 1), max(b1, b2) <= 1 for a
+    parallelogram (c[12] = 0)."""
     ox, oy, oz = o
     dx, dy, dz = d
     rx, ry, rz = ox - c[0], oy - c[1], oz - c[2]
@@ -202,12 +213,11 @@ def _test(c, o, d):
     b2 = (px * c[9] + py * c[10] + pz * c[11]) * inv_det
     hit = (
         (det != 0.0)
-        & (b1 >= -_BARY_EPS)
-        & (b2 >= -_BARY_EPS)
-        & (b1 + b2 <= 1.0 + _BARY_EPS)
+        & (jnp.minimum(b1, b2) >= -_BARY_EPS)
+        & (jnp.maximum(b1, b2) + c[12] * jnp.minimum(b1, b2) <= 1.0 + _BARY_EPS)
         & (t > 0.0)
     )
-    return t, hit
+    return t, hit, b1, b2
 
 
 def _xyz(v):
@@ -218,8 +228,9 @@ _MISS = 0x7F800000  # bits of +inf: above the key of every finite t > 0
 
 
 def _nearest(scene: TriangleScene, origin, direction, skip):
-    """(t, prim) of the nearest hit, t = inf where none (prim is then 0)."""
-    n = scene.v0.shape[0]
+    """(t, triangle) of the nearest hit, t = inf where none (triangle is then 0);
+    ``skip`` is a primitive index (-1: none)."""
+    n = scene.rows.shape[1]
     unroll = min(_UNROLL, n)
     block = min(-(-n // unroll) * unroll, _BLOCK - _BLOCK % unroll)
     blocks = -(-n // block)
@@ -235,15 +246,18 @@ def _nearest(scene: TriangleScene, origin, direction, skip):
 
         def step(j, key):
             i = first + j
-            t, hit = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, d)
+            t, hit, _, _ = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, d)
             k = (jax.lax.bitcast_convert_type(t, jnp.int32) & ~low) | j
             return jnp.minimum(key, jnp.where(hit & (i != skip), k, miss))
 
         key = jax.lax.fori_loop(0, block, step, miss, unroll=unroll)
         i = first + (key & low)
-        t, _ = _test(jnp.take(rows, i, axis=1, mode="clip"), o, d)  # exact float32 t
+        # the winner again, exactly (float32 t), and which of its triangles was hit
+        t, _, b1, b2 = _test(jnp.take(rows, i, axis=1, mode="clip"), o, d)
+        tri = jnp.take(scene.prim_tris, i, axis=1, mode="clip")
+        tri = jnp.where(b2 > b1, tri[1], tri[0])
         closer = (key < miss) & (t < t_best)
-        return jnp.where(closer, t, t_best), jnp.where(closer, i, prim)
+        return jnp.where(closer, t, t_best), jnp.where(closer, tri, prim)
 
     init = (jnp.float32(jnp.inf), jnp.int32(0))
     if blocks == 1:
@@ -251,13 +265,19 @@ def _nearest(scene: TriangleScene, origin, direction, skip):
     return jax.lax.fori_loop(0, blocks, block_nearest, init)
 
 
+def _prim_of(scene: TriangleScene, triangle):
+    """The primitive holding ``triangle`` (-1 stays -1: nothing to skip)."""
+    return jnp.where(triangle >= 0, _take(scene.tri_prim, triangle), -1)
+
+
 def _take(a, prim):
     return jnp.take(a, prim, axis=0, mode="clip")
 
 
 def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
-    """First triangle hit along ``ray``, ignoring triangle ``skip`` (the origin's)."""
-    t_hit, prim = _nearest(scene, ray.origin, ray.direction, skip)
+    """First triangle hit along ``ray``, ignoring triangle ``skip`` (the origin's;
+    with it the parallelogram it belongs to, whose other half is coplanar)."""
+    t_hit, prim = _nearest(scene, ray.origin, ray.direction, _prim_of(scene, skip))
     valid = jnp.isfinite(t_hit)
     n = _take(scene.normal, prim)
     front = _dot3(n, ray.direction) < 0.0
@@ -282,13 +302,14 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     direction = d / jnp.where(dist > 0.0, dist, 1.0)
     eps = scene.eps_offset
     t_max = dist - 2.0 * eps
-    n = scene.v0.shape[0]
+    n = scene.rows.shape[1]
     unroll = min(2 * _UNROLL, n)
     rows = _rows(scene, unroll)
     o, w = _xyz(p), _xyz(direction)
+    skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
 
     def step(i, blocked):
-        t, hit = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, w)
+        t, hit, _, _ = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, w)
         hit = hit & (t > eps) & (t < t_max) & (i != skip_p) & (i != skip_q)
         return blocked | hit
 

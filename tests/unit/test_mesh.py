@@ -147,7 +147,8 @@ def test_from_arrays_tables():
     v, albedo, emission = _quad_free_scene()
     s = mesh.from_arrays(v, albedo, emission)
     for leaf in s:
-        assert leaf.dtype == (np.int32 if leaf is s.emitters else np.float32)
+        ints = (s.emitters, s.prim_tris, s.tri_prim)
+        assert leaf.dtype == (np.int32 if any(leaf is x for x in ints) else np.float32)
     cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
     np.testing.assert_allclose(_np(s.area), area, rtol=1e-6)

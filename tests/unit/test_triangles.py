@@ -16,13 +16,13 @@ def quad(corner, u, v):
     return [[c, c + u, c + u + v], [c, c + u + v, c + v]]
 
 
-def floor_and_light():
+def floor_and_light(pair_quads=True):
     floor = quad([-2, -2, 0], [4, 0, 0], [0, 4, 0])  # faces +z
     light = quad([-0.25, 0.25, 1], [0.5, 0, 0], [0, -0.5, 0])  # faces -z
     vertices = np.array(floor + light)
     albedo = np.array([[0.5] * 3] * 2 + [[0.0] * 3] * 2)
     emission = np.array([[0.0] * 3] * 2 + [[1.0, 2.0, 3.0]] * 2)
-    return mesh.from_arrays(vertices, albedo, emission)
+    return mesh.from_arrays(vertices, albedo, emission, pair_quads=pair_quads)
 
 
 def test_hits_the_nearest_front_face():
@@ -47,9 +47,11 @@ def test_back_faces_are_black():
     np.testing.assert_allclose(hit.normal, [0.0, 0.0, 1.0])  # faces the ray
 
 
-def test_no_leak_through_shared_edges():
-    """Rays aimed exactly at the diagonal shared by the floor's two triangles hit."""
-    scene = floor_and_light()
+@pytest.mark.parametrize("pair_quads", [True, False])
+def test_no_leak_through_shared_edges(pair_quads):
+    """Rays aimed exactly at the diagonal shared by the floor's two triangles hit
+    (tested as one parallelogram, or as two triangles)."""
+    scene = floor_and_light(pair_quads)
     s = jnp.linspace(-1.9, 1.9, 2001)
     targets = jnp.stack([s, s, jnp.zeros_like(s)], axis=-1)
     origin = jnp.array([0.3, -0.7, 0.5])
@@ -111,3 +113,97 @@ def test_spawned_rays_do_not_self_intersect():
         o = ops(scene).spawn(scene, point, normal, d)
         hit = triangles.intersect(scene, Ray(o, d))
         assert not bool(hit.valid) or int(hit.prim) >= 2
+
+
+# --- parallelograms and a float64 reference ----------------------------------------
+
+
+def test_pairs_of_triangles_become_parallelograms():
+    scene = mesh.load("cornell-box").scene
+    assert scene.rows.shape == (13, 18)  # 36 triangles, 18 rectangles
+    assert np.all(np.asarray(scene.rows[12]) == 0.0)
+    tris = np.asarray(scene.prim_tris)
+    assert sorted(tris.ravel().tolist()) == list(range(36))
+    np.testing.assert_array_equal(np.asarray(scene.tri_prim)[tris[0]], np.arange(18))
+    # a kite (two triangles sharing an edge, not a parallelogram) stays two triangles
+    kite = np.array([[[0, 0, 0], [1, 0, 0], [0.3, 1, 0]], [[0, 0, 0], [0.3, 1, 0],
+                     [-1, 0.2, 0]]], float)  # fmt: skip
+    alone = mesh.from_arrays(kite, [0.5] * 3, [0.0] * 3)
+    assert alone.rows.shape == (13, 2) and np.all(np.asarray(alone.rows[12]) == 1.0)
+    assert mesh.from_arrays(
+        np.array(quad([0, 0, 0], [1, 0, 0], [0.2, 1, 0])), [0.5] * 3, [0.0] * 3
+    ).rows.shape == (13, 1)
+    flat = mesh.load("cornell-box").scene
+    unpaired = mesh.from_arrays(
+        np.stack([flat.v0, flat.v0 + flat.e1, flat.v0 + flat.e2], 1),
+        flat.albedo, flat.emission, pair_quads=False,
+    )  # fmt: skip
+    assert unpaired.rows.shape == (13, 36)
+
+
+def _reference_hits(v, origin, direction):
+    """Float64 Möller–Trumbore against every triangle: (t, triangle), inf/-1 if none."""
+    v0, e1, e2 = v[:, 0], v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+    p = np.cross(direction[:, None, :], e2[None])
+    det = np.einsum("rtk,tk->rt", p, e1)
+    s = origin[:, None, :] - v0[None]
+    inv = 1.0 / np.where(det != 0.0, det, 1.0)
+    b1 = np.einsum("rtk,rtk->rt", s, p) * inv
+    qv = np.cross(s, e1[None])
+    b2 = np.einsum("rk,rtk->rt", direction, qv) * inv
+    t = np.einsum("rtk,tk->rt", qv, e2) * inv
+    ok = (det != 0.0) & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1) & (t > 0)
+    t = np.where(ok, t, np.inf)
+    tri = np.argmin(t, axis=1)
+    t_min = t[np.arange(len(t)), tri]
+    return t_min, np.where(np.isfinite(t_min), tri, -1)
+
+
+@pytest.mark.parametrize("pair_quads", [True, False])
+def test_intersection_and_visibility_agree_with_float64(pair_quads):
+    """20,000 random rays and segments inside the Cornell box (36 triangles paired into
+    18 parallelograms, or not) against a float64 triangle-by-triangle reference."""
+    loaded = mesh.load("cornell-box").scene
+    v = np.stack(
+        [loaded.v0, loaded.v0 + loaded.e1, loaded.v0 + loaded.e2], 1
+    ).astype(np.float64)
+    scene = mesh.from_arrays(v, loaded.albedo, loaded.emission, pair_quads=pair_quads)
+    rng = np.random.default_rng(3)
+    n = 20_000
+    origin = rng.uniform(-0.98, 0.98, (n, 3))
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    o32, d32 = origin.astype(np.float32), direction.astype(np.float32)
+    hits = jax.jit(jax.vmap(lambda o, d: triangles.intersect(scene, Ray(o, d))))(
+        o32, d32
+    )
+    t_ref, tri_ref = _reference_hits(v, o32.astype(np.float64), d32.astype(np.float64))
+    t = np.asarray(hits.t)
+    valid = np.asarray(hits.valid)
+    prim = np.asarray(hits.prim)
+    inside_boxes = ~np.isfinite(t_ref)  # origins drawn inside a box: no hit is fine
+    np.testing.assert_array_equal(valid, np.isfinite(t_ref) | (valid & inside_boxes))
+    both = valid & np.isfinite(t_ref)
+    np.testing.assert_allclose(t[both], t_ref[both], rtol=2e-5, atol=2e-6)
+    # the same triangle, except where the hit point is on two triangles: a shared edge,
+    # or the small box's bottom, coplanar with the floor
+    same = prim[both] == tri_ref[both]
+    assert same.mean() > 0.995
+    point = o32[both] + t[both, None] * d32[both]
+    for i in np.flatnonzero(~same):  # the point lies on the reported triangle too
+        k = prim[both][i]
+        a, e1, e2 = v[k, 0], v[k, 1] - v[k, 0], v[k, 2] - v[k, 0]
+        b = np.linalg.lstsq(np.stack([e1, e2], 1), point[i] - a, rcond=None)[0]
+        assert b.min() > -1e-5 and b.sum() < 1 + 1e-5
+    # visibility of random segments, against the reference's nearest hit
+    target = rng.uniform(-0.98, 0.98, (n, 3)).astype(np.float32)
+    blocked = jax.jit(jax.vmap(lambda p, q: triangles.occluded(scene, p, q)))(
+        o32, target
+    )
+    seg = target.astype(np.float64) - o32
+    dist = np.linalg.norm(seg, axis=1)
+    t_seg, _ = _reference_hits(v, o32.astype(np.float64), seg / dist[:, None])
+    eps = float(scene.eps_offset)
+    clear = (t_seg > dist - eps) | (t_seg < 2 * eps)
+    certain = np.abs(t_seg - dist) > 4 * eps
+    np.testing.assert_array_equal(np.asarray(blocked)[certain], ~clear[certain])
