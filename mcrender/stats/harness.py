@@ -59,6 +59,11 @@ TEAM = 8
 MAX_WORKERS = 8
 
 _TRACES = {"chunk": 0}
+#: Tail compaction of one-lane-per-team chunks (images, see ``_Chunk``): from this
+#: many lanes, the loop continues at these fractions of its width once the active
+#: lanes fit.  Each width is one more traced loop body (compile time).
+_COMPACT_FROM = 1024
+_COMPACT_WIDTHS = (0.5, 0.125)
 
 
 def trace_count() -> int:
@@ -166,7 +171,7 @@ def _luminance(c):
     return jnp.concatenate([c, y[None]], axis=0)
 
 
-def _chunk(
+def _prologue(
     estimator: Estimator,
     record_depth: int,
     group: int,
@@ -181,7 +186,9 @@ def _chunk(
     seed,
     params,
 ):
-    """Take samples [first, first + valid) of queries [0, valid_queries) of the block.
+    """The loop carry of a chunk that takes samples [first, first + valid) of queries
+    [0, valid_queries) of the block (stepped by :func:`_loop`, driven by
+    :class:`_Chunk`).
 
     Lanes form ``n_queries`` groups of ``group`` lanes; a lane only takes samples of
     its group's query, so per-query statistics need no scatter (XLA's CPU scatter
@@ -212,36 +219,83 @@ def _chunk(
     n_teams = n_queries * teams_per_group
     lanes = n_teams * team
     k_rows = record_depth
-    seed = jnp.asarray(seed, jnp.uint32)
     team_id = jnp.arange(n_teams, dtype=jnp.int32)
     team_query = team_id // teams_per_group
     team_pos = team_id % teams_per_group  # j: the team's place in its group
     lane_query = jnp.tile(team_query, team)
-    lane_pos = jnp.tile(team_pos, team)
     lane_member = jnp.repeat(jnp.arange(team, dtype=jnp.int32), n_teams)
-    lane_origin = rays.origin[lane_query].T  # [3, lanes], loop-invariant
-    lane_direction = rays.direction[lane_query].T
-    lane_qid = query_ids[lane_query]
+    lane = Lanes(
+        origin=rays.origin[lane_query].T,  # [3, lanes], loop-invariant
+        direction=rays.direction[lane_query].T,
+        qid=query_ids[lane_query],
+        team_pos=team_pos,
+        index=jnp.arange(lanes, dtype=jnp.int32),
+    )
+    fresh_all = _fresh(estimator, scene, params, seed, first_sample)
+    lane_sample = jnp.tile(team_pos, team) + teams_per_group * lane_member
+    state = fresh_all(lane.origin, lane.direction, lane.qid, lane_sample)
+    active = (lane_sample < valid_samples) & (lane_query < valid_queries)
+    zeros_t = jnp.zeros((n_teams,), jnp.int32)
+    return (
+        lane,
+        state,
+        active,
+        jnp.full((n_teams,), team, jnp.int32),
+        (
+            jnp.zeros((4, lanes), jnp.float32),
+            jnp.zeros((k_rows, 4, lanes), jnp.float32) if k_rows > 1 else None,
+            jnp.zeros((lanes,), jnp.int32),
+        ),
+        (
+            _team_sums((4, n_teams)),
+            _team_sums((4 * k_rows, n_teams)) if k_rows > 1 else None,
+            _team_sums((2, n_teams)),
+        ),
+        (zeros_t, zeros_t),
+        jnp.zeros((lanes,), jnp.int32),
+        jnp.int32(0),
+    )
+
+
+def _fresh(estimator, scene, params, seed, first_sample):
+    """The walks' initial states for (origin, direction, query id, sample) lanes."""
+    seed = jnp.asarray(seed, jnp.uint32)
 
     def fresh(origin, direction, qid, s):
         key = SampleKey(seed, qid, (first_sample + s).astype(jnp.uint32))
         return estimator.init(key, scene, Ray(origin, direction), params)
 
-    fresh_all = jax.vmap(fresh, in_axes=-1, out_axes=-1)
+    return jax.vmap(fresh, in_axes=-1, out_axes=-1)
+
+
+def _loop(
+    estimator: Estimator,
+    record_depth: int,
+    group: int,
+    team: int,
+    scene,
+    first_sample,
+    valid_samples,
+    seed,
+    params,
+    stop_at,
+    carry,
+):
+    """Step the lanes of ``carry`` until at most ``stop_at`` of them are active."""
+    teams_per_group = group // team
+    k_rows = record_depth
+    fresh_all = _fresh(estimator, scene, params, seed, first_sample)
     step = jax.vmap(estimator.step, in_axes=(-1, None, None), out_axes=-1)
-    lane_sample = lane_pos + teams_per_group * lane_member
-    state = fresh_all(lane_origin, lane_direction, lane_qid, lane_sample)
-    active = (lane_sample < valid_samples) & (lane_query < valid_queries)
     rows = jnp.arange(k_rows, dtype=jnp.int32)[:, None, None]
 
-    def by_team(x):
-        return x.reshape(x.shape[:-1] + (team, n_teams))
-
-    def cond(carry):
-        return jnp.any(carry[1])
-
     def body(carry):
-        state, active, next_sample, current, stats, counts, busy, it = carry
+        lane, state, active, next_sample, current, stats, counts, busy, it = carry
+        width = active.shape[-1]
+        teams = width // team
+
+        def by_team(x):
+            return x.reshape(x.shape[:-1] + (team, teams))
+
         estimate, per_bounce, ray_count = current
         state, out = _materialize(step(state, scene, params), it)
         # --- the current samples' running sums -------------------------------------
@@ -263,7 +317,7 @@ def _chunk(
         est_s, pb_s, aux_s = stats
         est_s = _fold(est_s, n_done, by_team(estimate), fin)
         if k_rows > 1:
-            flat = per_bounce.reshape(k_rows * 4, lanes)
+            flat = per_bounce.reshape(k_rows * 4, width)
             pb_s = _fold(pb_s, n_done, by_team(flat), fin)
         aux = jnp.stack([ray_count.astype(jnp.float32), out.depth.astype(jnp.float32)])
         aux_s = _fold(aux_s, n_done, by_team(aux), fin)
@@ -274,10 +328,10 @@ def _chunk(
         for m in range(1, team):
             cum.append(cum[-1] + fin_i[m])
         new_m = next_sample[None] + jnp.stack(cum) - 1
-        new_sample = (team_pos[None] + teams_per_group * new_m).reshape(lanes)
+        new_sample = (lane.team_pos[None] + teams_per_group * new_m).reshape(width)
         restart = finished & (new_sample < valid_samples)
         restart, new_sample = _materialize((restart, new_sample), it)
-        new_state = fresh_all(lane_origin, lane_direction, lane_qid, new_sample)
+        new_state = fresh_all(lane.origin, lane.direction, lane.qid, new_sample)
         state = jax.tree.map(
             lambda a, b: jnp.where(_on_lanes(restart, a), a, b), new_state, state
         )
@@ -293,6 +347,7 @@ def _chunk(
         busy = busy + active.astype(jnp.int32)
         active = jnp.where(finished, restart, active)
         return (
+            lane,
             state,
             active,
             next_sample + cum[-1],
@@ -303,30 +358,29 @@ def _chunk(
             it + 1,
         )
 
-    zeros_t = jnp.zeros((n_teams,), jnp.int32)
-    carry = (
-        state,
-        active,
-        jnp.full((n_teams,), team, jnp.int32),
-        (
-            jnp.zeros((4, lanes), jnp.float32),
-            jnp.zeros((k_rows, 4, lanes), jnp.float32) if k_rows > 1 else None,
-            jnp.zeros((lanes,), jnp.int32),
-        ),
-        (
-            _team_sums((4, n_teams)),
-            _team_sums((4 * k_rows, n_teams)) if k_rows > 1 else None,
-            _team_sums((2, n_teams)),
-        ),
-        (zeros_t, zeros_t),
-        jnp.zeros((lanes,), jnp.int32),
-        jnp.int32(0),
+    def cond(carry):
+        return jnp.sum(carry[2].astype(jnp.int32)) > stop_at
+
+    return jax.lax.while_loop(cond, body, carry)
+
+
+def _narrow(width: int, carry):
+    """The ``width`` lanes of ``carry`` to go on with: the active ones first (in
+    order), then as many finished ones as needed (one lane per team only)."""
+    keep = jnp.argsort(~carry[2], stable=True)[:width]
+    return jax.tree.map(
+        lambda x: x if x.ndim == 0 else jnp.take(x, keep, axis=-1), carry
     )
-    out = jax.lax.while_loop(cond, body, carry)
-    _, _, _, _, stats, counts, busy, iterations = out
-    slots = jnp.maximum(iterations * lanes, 1).astype(jnp.float32)
-    occupancy = jnp.sum(busy).astype(jnp.float32) / slots
-    return stats, counts, occupancy
+
+
+class Lanes(NamedTuple):
+    """Per-lane constants of a chunk's loop (gathered with the lanes on compaction)."""
+
+    origin: jax.Array  # [3, lanes] query ray
+    direction: jax.Array  # [3, lanes]
+    qid: jax.Array  # [lanes] query id (stream address)
+    team_pos: jax.Array  # [teams] the team's place in its group
+    index: jax.Array  # [lanes] the lane's place in the full layout
 
 
 def _host_moments(count, sums: _TeamSums, group: int) -> mom.Moments:
@@ -353,27 +407,105 @@ def _host_moments(count, sums: _TeamSums, group: int) -> mom.Moments:
     return mom.reduce(team, axis=1)
 
 
-_KERNEL = jax.jit(_chunk, static_argnums=(0, 1, 2, 3, 4))
+_PROLOGUE = jax.jit(_prologue, static_argnums=(0, 1, 2, 3, 4))
+_LOOP = jax.jit(_loop, static_argnums=(0, 1, 2, 3))
+_NARROW = jax.jit(_narrow, static_argnums=0)
 #: XLA:CPU options of the chunk kernel: 512-bit vectors where the CPU has them
 #: (AVX-512; +9 % on the EPYC for record_depth 1 and 8, the same results).
 _CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 _COMPILED: dict[Any, Any] = {}
 
 
-def _compiled(static, dynamic):
+def _compiled(kernel, static, dynamic):
     leaves, treedef = jax.tree.flatten(dynamic)
-    avals = tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
-    key = (static, treedef, avals)
+    avals = tuple(
+        (tuple(x.shape), jnp.dtype(x.dtype))
+        if hasattr(x, "shape") and hasattr(x, "dtype")
+        else (np.shape(x), jnp.result_type(x))
+        for x in leaves
+    )
+    key = (kernel, static, treedef, avals)
     hit = _COMPILED.get(key)
     if hit is not None:
         return hit, 0.0
     start = time.perf_counter()
-    lowered = _KERNEL.lower(*static, *dynamic)
+    lowered = kernel.lower(*static, *dynamic)
     options = _CPU_OPTIONS if jax.default_backend() == "cpu" else {}
     compiled = lowered.compile(compiler_options=options)
     seconds = time.perf_counter() - start
     _COMPILED[key] = compiled
     return compiled, seconds
+
+
+def _widths(lanes: int, team: int) -> list[int]:
+    """Loop widths of a chunk: all its lanes, then (tail compaction) narrower ones."""
+    if team != 1 or lanes < _COMPACT_FROM:
+        return [lanes]
+    return [lanes] + [int(lanes * f) for f in _COMPACT_WIDTHS]
+
+
+class _Chunk:
+    """One chunk's programs: the prologue, a loop per width, the narrowing steps.
+
+    A chunk runs until its slowest lane is done.  On images the pixels' costs
+    differ (up to 11x on the Cornell box: camera rays that leave the box against
+    walks between its walls), so most lanes would idle through the tail.  With one
+    lane per team (a lane's statistics are its own), the lanes still active once they
+    fit in a narrower loop (``_COMPACT_WIDTHS``) are gathered into it; the statistics
+    of every lane are put back in place on the host.  The arithmetic of each lane is
+    unchanged (the results agree to float32 rounding), and the narrower loops are
+    separate programs (XLA:CPU ran a second loop in the same program ~10x slower).
+    """
+
+    def __init__(self, static, dynamic):
+        estimator, record_depth, group, n_queries, team = static
+        self.compile_seconds = 0.0
+        self.prologue = self._compile(_PROLOGUE, static, dynamic)
+        carry = self.prologue.out_info
+        scene, _, _, _, first, valid, seed, params = dynamic
+        lanes = carry[2].shape[-1]
+        self.widths = _widths(lanes, team)
+        self.loops, self.narrows = [], []
+        loop_static = (estimator, record_depth, group, team)
+        for level, width in enumerate(self.widths):
+            if level:
+                self.narrows.append(self._compile(_NARROW, (width,), (carry,)))
+                carry = self.narrows[-1].out_info
+            args = (scene, first, valid, seed, params, np.int32(0), carry)
+            self.loops.append(self._compile(_LOOP, loop_static, args))
+
+    def _compile(self, kernel, static, dynamic):
+        compiled, seconds = _compiled(kernel, static, dynamic)
+        self.compile_seconds += seconds
+        return compiled
+
+    def __call__(self, dynamic):
+        scene, _, _, _, first, valid, seed, params = dynamic
+        carry = self.prologue(*dynamic)
+        final = None
+        slots = 0.0
+        for level, width in enumerate(self.widths):
+            if level:
+                carry = self.narrows[level - 1](carry)
+            nxt = self.widths[level + 1] if level + 1 < len(self.widths) else 0
+            before = int(carry[-1])
+            carry = self.loops[level](
+                scene, first, valid, seed, params, np.int32(nxt), carry
+            )
+            slots += (int(carry[-1]) - before) * width
+            part = jax.tree.map(np.asarray, (carry[5], carry[6], carry[7]))
+            if final is None:
+                final = jax.tree.map(np.array, part)
+            else:  # the lanes' statistics back in their places
+                where = np.asarray(carry[0].index)
+
+                def put(full, new, where=where):
+                    full[..., where] = new
+                    return full
+
+                final = jax.tree.map(put, final, part)
+        stats, counts, busy = final
+        return stats, counts, float(busy.sum()) / max(slots, 1.0)
 
 
 def _workers() -> int:
@@ -472,10 +604,11 @@ def run(
                 params,
             )
             tasks.append((b, nq, ns, dynamic))
-    compiled, compile_seconds = _compiled(static, tasks[0][3])
+    chunk_programs = _Chunk(static, tasks[0][3])
+    compile_seconds = chunk_programs.compile_seconds
 
     def execute(dynamic):
-        out = jax.block_until_ready(compiled(*dynamic))
+        out = chunk_programs(dynamic)
         return out, time.perf_counter()
 
     workers = min(workers, len(tasks))

@@ -1,0 +1,70 @@
+"""Tail compaction of image chunks (``stats.harness._Chunk``): same statistics, busier
+lanes.
+
+A chunk with one lane per query (an image at low spp) runs until its slowest lane is
+done; the lanes still active are gathered into narrower loops.  Checked on a 32x32
+Cornell box image at 1024 lanes: every statistic agrees with the uncompacted run and
+with the single-sample path (``harness.samples``), and the lanes are busier.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcrender import termination
+from mcrender.estimators import path
+from mcrender.estimators.camera import through_camera
+from mcrender.scenes import mesh
+from mcrender.stats import harness
+from mcrender.types import Ray
+
+SIZE, SPP, LANES = 32, 8, 1024
+
+
+@pytest.fixture(scope="module")
+def setup():
+    loaded = mesh.load("cornell-box")
+    cam = loaded.camera.with_resolution(SIZE, SIZE)
+    est = through_camera(path.build(path.PathOptions(nee=True)), cam)
+    params = path.PathParams(termination.ThroughputRoulette(2, 0.95))
+    q = SIZE * SIZE
+    rays = Ray(np.zeros((q, 3), np.float32), np.zeros((q, 3), np.float32))
+    return est, loaded.scene, rays, params
+
+
+def _run(setup, compact: bool, monkeypatch):
+    est, scene, rays, params = setup
+    monkeypatch.setattr(harness, "_COMPACT_FROM", 1024 if compact else 10**9)
+    return harness.run(est, scene, rays, params, SPP, seed=9, record_depth=3,
+                       lanes=LANES)  # fmt: skip
+
+
+def test_compaction_keeps_every_statistic(setup, monkeypatch):
+    assert harness._widths(LANES, 1) == [LANES, LANES // 2, LANES // 8]
+    assert harness._widths(LANES, 8) == [LANES]  # teams share samples: never
+    on = _run(setup, True, monkeypatch)
+    off = _run(setup, False, monkeypatch)
+    assert on.lane_occupancy > off.lane_occupancy + 0.05
+    for name in ("estimate", "per_bounce", "rays", "path_length"):
+        a, b = getattr(on, name), getattr(off, name)
+        np.testing.assert_array_equal(a.count, SPP)
+        np.testing.assert_array_equal(b.count, SPP)
+        for field in ("mean", "m2", "min", "max"):
+            np.testing.assert_allclose(
+                getattr(a, field), getattr(b, field), rtol=1e-5, atol=1e-7,
+                err_msg=f"{name}.{field}",
+            )  # fmt: skip
+    np.testing.assert_array_equal(on.terminated_by_rr, off.terminated_by_rr)
+
+
+def test_compacted_run_matches_single_samples(setup, monkeypatch):
+    est, scene, rays, params = setup
+    on = _run(setup, True, monkeypatch)
+    values, info = harness.samples(est, scene, rays, params, SPP, seed=9,
+                                   record_depth=3)  # fmt: skip
+    v = np.asarray(values, np.float64)
+    np.testing.assert_allclose(on.estimate.mean[:, :3], v.mean(1), rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        on.rays.mean, np.asarray(info.rays, np.float64).mean(1), rtol=1e-6
+    )
