@@ -55,6 +55,7 @@ from mcrender import termination
 from mcrender.estimators import path
 from mcrender.render import render
 from mcrender.scenes import mesh
+from mcrender.stats import harness
 
 HERE = Path(__file__).resolve().parent
 SCENE_DIR = HERE.parent / "mcrender" / "data" / "scenes" / "cornell-box"
@@ -187,6 +188,10 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-renders", type=int, default=8)
     ap.add_argument("--lanes", type=int, default=None, help="harness lanes")
     ap.add_argument(
+        "--baseline-no-compaction", action="store_true",
+        help="also render, interleaved, without the harness's tail compaction",
+    )  # fmt: skip
+    ap.add_argument(
         "--baseline-triangles", action="store_true",
         help="also render, interleaved, the same scene with every triangle tested on "
         "its own (mesh.from_arrays(pair_quads=False)): the gain of parallelograms",
@@ -220,12 +225,23 @@ def main(argv=None) -> int:
             pair_quads=False,
         )  # fmt: skip
         render(est, unpaired, cam, params, args.spp, seed=args.seed, **kw)
+
+    def uncompacted(seed):
+        saved = harness._COMPACT_FROM
+        harness._COMPACT_FROM = 1 << 62  # off
+        try:
+            return render(est, loaded.scene, cam, params, args.spp, seed=seed, **kw)
+        finally:
+            harness._COMPACT_FROM = saved
+
+    if args.baseline_no_compaction:
+        uncompacted(args.seed)
     warm = render(est, loaded.scene, cam, params, args.spp, seed=args.seed, **kw)
     print(f"warm-up: compile {warm.compile_seconds:.1f} s, run {warm.seconds:.2f} s")
     if mi is not None:
         mi.ask(cmd="time", spp=args.spp, seed=args.seed)  # compiles its kernels
 
-    ours, mitsuba_s, baseline = [], [], []
+    ours, mitsuba_s, baseline, no_compaction = [], [], [], []
     images = []
     for r in range(args.repeats):
         seed = args.seed + 1 + r
@@ -236,6 +252,13 @@ def main(argv=None) -> int:
             f"  repeat {r}: mcrender {img.paths_per_second / 1e6:.3f} M paths/s "
             f"{img.rays_per_second / 1e6:.3f} M rays/s"
         )
+        if args.baseline_no_compaction:
+            b = uncompacted(seed)
+            no_compaction.append(b.paths_per_second)
+            line += (
+                f" | no compaction {b.paths_per_second / 1e6:.3f} M paths/s "
+                f"(occupancy {b.result.lane_occupancy:.3f})"
+            )
         if unpaired is not None:
             b = render(est, unpaired, cam, params, args.spp, seed=seed, **kw)
             baseline.append(b.paths_per_second)
@@ -264,6 +287,16 @@ def main(argv=None) -> int:
         "lane_occupancy": statistics.median(i.result.lane_occupancy for i in ours),
         "compile_seconds": warm.compile_seconds,
     }
+    if no_compaction:
+        pairs = zip(ours, no_compaction, strict=True)
+        gains = [i.paths_per_second / b for i, b in pairs]
+        fig["no_compaction_paths_per_second"] = statistics.median(no_compaction)
+        fig["gain_over_no_compaction"] = statistics.median(gains)
+        print(
+            f"no compaction: {statistics.median(no_compaction) / 1e6:.3f} M paths/s; "
+            f"compaction / none (median of per-repeat ratios) "
+            f"{fig['gain_over_no_compaction']:.3f}"
+        )
     if baseline:
         gains = [i.paths_per_second / b for i, b in zip(ours, baseline, strict=True)]
         fig["triangles_only_paths_per_second"] = statistics.median(baseline)

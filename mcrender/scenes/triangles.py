@@ -95,7 +95,9 @@ of arrays 0.320, loop with the (t, prim) carry 0.402, this layout 0.398, Mitsuba
 ``llvm_ad_rgb`` 1.04 in the same run.  Profiled (XLA thunk times attributed to source
 lines), the triangle operations are then about a third of a path step; the counter
 hash (``streams``), the camera rays of path regeneration and the harness take most of
-the rest.
+the rest.  Later (parallelograms, and the harness's tail compaction): 0.993 against
+Mitsuba's 1.540 in the same run, the parallelograms 1.08x of that end to end
+(``benchmarks/README.md``).
 
 Epsilon policy (written down, tested):
 
