@@ -424,6 +424,7 @@ def _run(args) -> int:
             "results": result.rows,
             "per_bounce": result.per_bounce,
             "theory_curves": result.theory_curves,
+            "fits": result.fits,
         })  # fmt: skip
         results.write_csv(tmp / "results.csv", result.rows)
         for item in result.images:
@@ -435,7 +436,8 @@ def _run(args) -> int:
             plotted = [tmp / "mean_ci.png"]
         elif cfg.plot == "variance-vs-q":
             plotted = plots.variance_vs_q(
-                result.rows, result.theory_curves, tmp / "variance_vs_q", title=title
+                result.rows, result.theory_curves, tmp / "variance_vs_q", title=title,
+                fits=result.fits,
             )
         elif cfg.plot == "per-term":
             plotted = plots.per_term(
@@ -449,8 +451,30 @@ def _run(args) -> int:
             plotted = plots.shadow_roulette(
                 result.rows, tmp / "shadow_roulette", title=title
             )
+        elif cfg.plot == "mcmc-efficiency":
+            plotted = plots.mcmc_efficiency(
+                result.rows, tmp / "mcmc_efficiency", title=title
+            )
     print(f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name)
     print(_format_table(result.rows))
+    for entry in result.fits:  # [plot] fit = true: posterior q* per roulette sweep
+        fit = entry.get("fit")
+        where = f"{entry['scene_label']} {entry['variant']}"
+        qs = (fit or {}).get("q_star", {})
+        if fit is None or qs["median"] is None:
+            print(f"fit {where}: " + (f"refused: {entry['refused']}" if fit is None
+                  else "the variance is infinite at every q of the sweep"))
+            continue
+        exact = fit.get("exact_q_star")
+        print(
+            f"fit {where}: posterior q* = {qs['median']:.3g}, 68% "
+            f"[{qs['ci68'][0]:.3g}, {qs['ci68'][1]:.3g}], 95% "
+            f"[{qs['ci95'][0]:.3g}, {qs['ci95'][1]:.3g}]"
+            + ("" if exact is None else f" (closed form {exact:.3g})")
+            + f"; goodness of fit p = {fit['p_value']:.2g}"
+            + (" (at the edge of the sweep: q* is at or beyond it)"
+               if max(qs["at_lower_edge"], qs["at_upper_edge"]) > 0.5 else "")
+        )
     alpha = result.metadata["alpha"]
     print(
         f"\nbias test: t-test of the mean against the exact L, family-wise alpha = "
@@ -470,8 +494,11 @@ def _test(args) -> int:
     from tqdm import tqdm
 
     from mcrender import runner
+    from mcrender.stats import calibration
 
-    cfg = _load_config(args.config).with_overrides(args.samples, args.seed)
+    cfg = _load_config(args.config)
+    calibration.require_experiment(cfg, "test")  # before any work: exit 2
+    cfg = cfg.with_overrides(args.samples, args.seed)
     with tqdm(total=runner.total_samples(cfg), unit="sample", unit_scale=True,
               disable=args.quiet or None, desc=cfg.name, file=sys.stderr,
               leave=False) as bar:  # fmt: skip
@@ -522,6 +549,7 @@ def _calibrate(args) -> int:
     from mcrender.stats import calibration
 
     cfg = _load_config(args.config)
+    calibration.require_experiment(cfg, "calibrate")  # before any work: exit 2
     samples = cfg.samples if args.samples is None else args.samples
     try:
         warnings = calibration.check_arguments(args.replications, samples, args.alpha)

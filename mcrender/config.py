@@ -39,6 +39,8 @@ Layout of a config::
 
     [plot]
     kind = "mean-ci"             # "mean-ci", "variance-vs-q", "bias-vs-depth", "none"
+    fit = false                  # variance-vs-q: Bayesian fit of V(q), C(q) and q*
+    fit_cost_tolerance = 0.0     # fit: relative model error of the cost model
 """
 
 from __future__ import annotations
@@ -232,6 +234,9 @@ class ExperimentConfig:
     alpha: float = 1e-4
     query: QueryConfig = field(default_factory=QueryConfig)
     plot: str = "mean-ci"
+    #: variance-vs-q: fit the roulette model to the measured points (mcrender.mcmc.fit)
+    fit: bool = False
+    fit_cost_tolerance: float = 0.0
     source: str = "<config>"
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -589,6 +594,10 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(source, "", f"invalid TOML: {err}") from None
+    if raw.get("kind") == "mcmc-study":  # its own schema: mcrender.mcmc.study
+        from mcrender.mcmc import study
+
+        return study.parse(raw, source)
     c.keys(raw, _TOP_KEYS, "")
     if "scene" not in raw:
         c.fail("scene", "missing ([scene] table with a type)")
@@ -619,10 +628,25 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
             direction=direction,
         )
     plot = "mean-ci"
+    fit, fit_tolerance = False, 0.0
     if "plot" in raw:
         table = c.table(raw["plot"], "plot")
-        c.keys(table, {"kind"}, "plot")
+        c.keys(table, {"kind", "fit", "fit_cost_tolerance"}, "plot")
         plot = c.string(table.get("kind", "mean-ci"), "plot.kind", PLOT_KINDS)
+        fit = c.boolean(table.get("fit", False), "plot.fit")
+        if fit and plot != "variance-vs-q":
+            c.fail("plot.fit", f"applies to kind = 'variance-vs-q', not {plot!r}")
+        if "fit_cost_tolerance" in table:
+            if not fit:
+                c.fail("plot.fit_cost_tolerance", "needs fit = true")
+            fit_tolerance = c.number(
+                table["fit_cost_tolerance"], "plot.fit_cost_tolerance"
+            )
+            if not 0.0 <= fit_tolerance < 1.0:
+                c.fail(
+                    "plot.fit_cost_tolerance",
+                    f"must lie in [0, 1), got {fit_tolerance:g}",
+                )
     scenes = _scenes(c, raw["scene"])
     for s in scenes:
         if s.is_mesh:
@@ -641,6 +665,8 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
         estimators=_estimators(c, raw["estimators"]),
         query=query,
         plot=plot,
+        fit=fit,
+        fit_cost_tolerance=fit_tolerance,
         source=source,
         raw=raw,
     )

@@ -4,7 +4,11 @@ For each scene of the config and each estimator configuration, the runner takes
 ``samples`` samples with :func:`mcrender.stats.harness.run`, and reports the mean with
 its confidence interval, the variance with its standard error, the bias against the
 closed form with a t-test, the cost (rays and seconds per sample, compilation
-excluded), the efficiency 1/(variance × seconds per sample) and tail diagnostics.
+excluded), the efficiency 1/(variance × seconds per sample) and tail diagnostics:
+those of the moments, and on analytic scenes the Hill tail index of up to 2^16
+further raw samples, at most the walk steps of the moments run
+(:func:`_tail_samples`); an index significantly below 4 makes the row "not
+testable" like the moment checks do.
 
 Scalar columns are the luminance Y of the RGB estimate (equal to every channel in a
 grey scene).  The bias tests of one experiment share the family-wise level ``alpha``:
@@ -34,6 +38,14 @@ __all__ = ["ExperimentResult", "run_experiment", "Y"]
 
 #: Index of the luminance channel in harness statistics.
 Y = 3
+#: Raw samples per analytic row for the Hill tail index (:func:`_tail_samples`), at
+#: most (k = sqrt(m) = 256 order statistics at 2^16); 0 turns the check off.
+TAIL_SAMPLES = 1 << 16
+#: ... drawn in batches of this many (one compiled kernel per estimator) ...
+TAIL_BATCH = 1 << 10
+#: ... while their walk steps stay within this multiple of the moments run's (a
+#: vmapped walk step costs more than a harness step, see _tail_samples).
+TAIL_COST = 0.5
 
 
 @dataclass
@@ -46,6 +58,8 @@ class ExperimentResult:
     theory_curves: list[dict] = field(default_factory=list)
     #: rendered images of triangle scenes: {"name", "image", "row"}
     images: list[dict] = field(default_factory=list)
+    #: Bayesian fits of the roulette model per sweep ([plot] fit = true)
+    fits: list[dict] = field(default_factory=list)
 
 
 #: q grid of the theory curves: fine near both ends, where the behaviour changes.
@@ -69,6 +83,10 @@ def _query(cfg: ExperimentConfig) -> Ray:
 
 def total_samples(cfg: ExperimentConfig) -> int:
     """Samples the experiment takes (a pixel of an image counts as a query)."""
+    if getattr(cfg, "kind", None) == "mcmc-study":
+        from mcrender.mcmc import study
+
+        return study.total_samples(cfg)
     total = 0
     for scene_cfg in cfg.scenes:
         queries = 1
@@ -90,6 +108,10 @@ def run_experiment(
     cfg: ExperimentConfig, on_samples: Callable[[int], None] | None = None
 ) -> ExperimentResult:
     """Run every (scene, estimator configuration) of ``cfg``; no file is written."""
+    if getattr(cfg, "kind", None) == "mcmc-study":
+        from mcrender.mcmc import study
+
+        return study.run(cfg, on_samples)
     started = time.perf_counter()
     ray = _query(cfg)
     n_rows = len(cfg.scenes) * len(cfg.estimators)
@@ -132,17 +154,25 @@ def run_experiment(
             in_cap = analytic.first_point_in_cap(scene, ray)
             reference = _luminance(analytic.radiance(scene, in_cap))
             ref_terms = analytic.terms(scene, cfg.record_depth, in_cap)
-        for est_cfg in cfg.estimators:
+        for i, est_cfg in enumerate(cfg.estimators):
             estimator, params = est_cfg.build()
+            # the fit's likelihood takes the points as independent: with fit = true
+            # each configuration has its own stream (else they share random numbers)
+            seed = (cfg.seed + i) % 2**32 if cfg.fit else cfg.seed
             result = harness.run(
                 estimator,
                 scene,
                 query,
                 params,
                 cfg.samples,
-                seed=cfg.seed,
+                seed=seed,
                 record_depth=cfg.record_depth,
                 on_chunk=on_samples,
+            )
+            tail = (
+                None
+                if reference is None
+                else _tail_samples(estimator, scene, query, params, result, seed)
             )
             row, bounce = _row(
                 cfg,
@@ -154,12 +184,24 @@ def run_experiment(
                 ref_terms,
                 in_cap,
                 alpha_row,
+                tail,
             )
             rows.append(row)
             per_bounce.append(bounce)
     metadata = _metadata(cfg, time.perf_counter() - started, alpha_row)
+    metadata["tail_index_samples"] = {  # how the rows' tail_index was measured
+        "max": TAIL_SAMPLES, "batch": TAIL_BATCH, "cost": TAIL_COST,
+        "addresses": "samples [n, n + tail_samples) of each row's query and seed",
+    }  # fmt: skip
     curves = _theory_curves(cfg, ray) if cfg.plot == "variance-vs-q" else []
-    return ExperimentResult(cfg, rows, per_bounce, metadata, curves, images)
+    fits = []
+    if cfg.fit:
+        from mcrender.mcmc import fit
+
+        fits = fit.fit_rows(
+            rows, per_bounce, curves, cfg.seed, cfg.fit_cost_tolerance
+        )
+    return ExperimentResult(cfg, rows, per_bounce, metadata, curves, images, fits)
 
 
 def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
@@ -254,6 +296,8 @@ def _theory_curves(cfg: ExperimentConfig, ray) -> list[dict]:
     """Variance, cost and efficiency against q from the closed forms, on a fine grid."""
     curves = []
     for scene_cfg in cfg.scenes:
+        if scene_cfg.is_mesh:
+            continue  # no closed form
         scene = scene_cfg.build()
         in_cap = analytic.first_point_in_cap(scene, ray)
         seen = set()
@@ -283,14 +327,78 @@ def _select(m: moments.Moments, index) -> moments.Moments:
     return moments.Moments(*(np.asarray(f)[index] for f in m))
 
 
-def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, alpha):
+def _tail_samples(estimator, scene, query, params, result, seed) -> np.ndarray | None:
+    """Luminance of ``m`` raw samples of the row's estimator, for the Hill tail index
+    of :func:`mcrender.stats.tests.diagnose` (issue 6).
+
+    Moments cannot show a heavy tail that has not produced its outliers yet; order
+    statistics can (``tests.tail_index``: ``k = sqrt(m)`` of them, standard error
+    ``alpha / m^(1/4)``, so a 16x smaller ``m`` only doubles it).
+
+    Addresses: ``(seed, query 0, s)`` with ``s`` in ``[n, n + m)``, the stream of
+    the moments run but *disjoint* from its samples ``[0, n)``: independent of the
+    tested mean, so the decision "testable or not" does not select on the t
+    statistic (the t-test keeps its level among the rows called testable).  Only
+    when ``n + TAIL_SAMPLES`` would pass the harness's int32 offset (a run of ~2^31
+    samples) are the run's own first samples reused.
+
+    Cost: ``harness.samples`` runs a ``vmap`` of whole walks, as long as the longest
+    walk of its batch, so the samples come in batches of ``b = min(n,
+    TAIL_BATCH)`` (one compiled kernel per static estimator configuration: ``b`` is
+    fixed per run, the params, seed and offset are traced).  Batches are added, up
+    to ``m = TAIL_SAMPLES``, while the walk steps they cost (``b`` x (longest walk
+    + 1) each) stay within ``TAIL_COST`` x the steps of the moments run (``n`` x
+    (mean path length + 1)); at least one batch.  Deterministic: the cost is
+    counted from the batches' path lengths, not from a clock.  Measured (2-core
+    EPYC, shared): furnace, roulette q = 0.02 (mean path length 49), a batch of
+    4096 ran to the longest of its walks, 442 steps, in 0.53 s, the moments run of
+    40000 samples in 0.42 s; on ``configs/variance-vs-q.toml`` (216 rows of 40000)
+    the tail samples took 11.2 s with batches of 2048, 3.4 s with batches of 1024
+    (more samples: a vmapped batch of 1024 walks stays in cache), against ~17-25 s
+    of moments runs.
+
+    None (no tail check) for a zero-variance row (nothing to check), fewer than
+    ``2 * MIN_TAIL_K`` samples, or ``TAIL_SAMPLES = 0``.
+    """
+    est = _select(result.estimate, (0, Y))
+    n = int(result.n)
+    b = min(n, TAIL_BATCH, TAIL_SAMPLES)
+    if b < 2 * tests.MIN_TAIL_K or tests.negligible_variance(
+        float(moments.variance(est)), float(est.mean)
+    ):
+        return None
+    budget = TAIL_COST * n * (float(result.path_length.mean[0]) + 1.0)
+    start = n if n + TAIL_SAMPLES <= 2**31 - 1 else 0
+    lum = np.asarray(harness.LUMINANCE, np.float64)
+    parts: list[np.ndarray] = []
+    spent = 0.0
+    while True:
+        x, info = harness.samples(
+            estimator, scene, query, params, b, seed=seed, record_depth=1,
+            first_sample=start + len(parts) * b,
+        )  # fmt: skip
+        parts.append(np.asarray(x, np.float64)[0] @ lum)
+        steps = b * (float(np.max(info.path_length)) + 1.0)
+        spent += steps
+        if (len(parts) + 1) * b > TAIL_SAMPLES or spent + steps > budget:
+            break
+    return np.concatenate(parts)
+
+
+def _row(
+    cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, alpha,
+    tail=None,
+):  # fmt: skip
     est = _select(result.estimate, (0, Y))
     known = reference is not None
     test = tests.mean_test(est, reference if known else est.mean, alpha=alpha)
     variance = float(moments.variance(est))
     rays = float(result.rays.mean[0])
     seconds = result.seconds / result.n
-    diag = tests.diagnose(est)
+    # with raw samples diagnose adds the Hill check (index significantly below 4:
+    # unreliable), which _verdict turns into "not testable" like the moment checks
+    diag = tests.diagnose(est, samples=tail)
+    lattice = None if tail is None else bool(tests.tail_index(tail).discrete)
     expected_bias = 0.0 if known else None
     expected = test
     if known and est_cfg.termination == "fixed":
@@ -324,12 +432,17 @@ def _row(cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, a
         else "no closed form" + ("" if diag.reliable else " (!)"),
         "exact": bool(test.exact),
         "rays_per_sample": rays,
+        "rays_stderr": float(moments.stderr(result.rays)[0]),
         "path_length": float(result.path_length.mean[0]),
         "seconds_per_sample": seconds,
         "efficiency": float(tests.efficiency(variance, seconds)),
         "efficiency_rays": float(tests.efficiency(variance, rays)),
         "kurtosis": _float(moments.excess_kurtosis(est)),
         "max_share": _float(moments.max_share(est)),
+        "tail_index": _index(diag.tail_index),
+        "tail_index_stderr": _index(diag.tail_index_stderr),
+        "tail_discrete": lattice,
+        "tail_samples": 0 if tail is None else int(np.size(tail)),
         "reliable": bool(diag.reliable),
         "diagnostics": "; ".join(diag.reasons),
         "label": f"{scene_cfg.label} {est_cfg.label}",
@@ -495,6 +608,12 @@ def _detectable_bias(est, alpha: float, power: float = 0.8) -> float:
 def _float(x) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def _index(x) -> float | None:
+    """A tail index: inf kept (a bounded tail; "inf" in the CSV), NaN -> None."""
+    x = float(x)
+    return None if math.isnan(x) else x
 
 
 def _metadata(cfg: ExperimentConfig, wall: float, alpha_row: float) -> dict:

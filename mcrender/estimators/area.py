@@ -144,9 +144,21 @@ def _albedo_at(scene, prim):
 
 def _sample_vertex(options, scene, key, address, weight, ref):
     """One vertex from the mixture w·lights + (1-w)·area; returns it and its pdf."""
-    ops = base.ops(scene)
     u = streams.uniforms(key, address, 0)
     u_light = streams.uniforms(key, address, 1)
+    return vertex_from_uniforms(options, scene, u, u_light, weight, ref)
+
+
+def vertex_from_uniforms(options, scene, u, u_light, weight, ref):
+    """The vertex of :func:`_sample_vertex` given its uniforms (primary sample space).
+
+    ``u[:3]`` feed ``sample_surface`` (point, and primitive on triangle scenes),
+    ``u[3] < weight`` chooses the light, ``u_light[:3]`` feed ``sample_emitter``.
+
+    Returns:
+        (point, normal, albedo, emission, pdf_area of the mixture)
+    """
+    ops = base.ops(scene)
     on_light = u[3] < weight
     s_point, s_normal, s_albedo, s_emission, s_prim, s_pdf = ops.sample_surface(
         scene, u
@@ -184,12 +196,29 @@ def _term(options, scene, params, key, x0: Hit, k):
     """One estimate of L_k (k >= 1) from x_0: sample y_1 … y_k, evaluate the path."""
     first = (k - 1) * k // 2  # stream addresses T(k-1) + j, j = 1..k: all distinct
 
+    def vertex_uniforms(j):
+        return (
+            streams.uniforms(key, first + j, 0),
+            streams.uniforms(key, first + j, 1),
+        )
+
+    return term_from_uniforms(options, scene, params, vertex_uniforms, x0, k)
+
+
+def term_from_uniforms(options, scene, params, vertex_uniforms, x0: Hit, k):
+    """L̂_k of :func:`_term` with vertex j's uniforms ``vertex_uniforms(j)``.
+
+    ``vertex_uniforms(j) -> (u[4], u_light[4])`` for j = 1 … k (j may be traced):
+    the estimate as a function of its primary samples (``mcrender.mcmc.pss``).
+    """
+
     def body(j, carry):
         value, prev_point, prev_normal, prev_albedo, _ = carry
         is_last = j == k
         w = jnp.where(is_last, params.last_emitter_weight, params.emitter_weight)
-        point, normal, albedo, emission, pdf = _sample_vertex(
-            options, scene, key, first + j, w, prev_point
+        u, u_light = vertex_uniforms(j)
+        point, normal, albedo, emission, pdf = vertex_from_uniforms(
+            options, scene, u, u_light, w, prev_point
         )
         g, r2, cos_y = _geometry(scene, point, normal, prev_point, prev_normal)
         if options.mismatched_measure:

@@ -95,9 +95,17 @@ def _save(fig, stem: Path) -> list[Path]:
 
 
 def variance_vs_q(
-    rows: list[dict], curves: list[dict], stem: str | Path, title: str = ""
+    rows: list[dict],
+    curves: list[dict],
+    stem: str | Path,
+    title: str = "",
+    fits: list[dict] | None = None,
 ) -> list[Path]:
     """Variance, cost and efficiency against the roulette termination probability q.
+
+    With ``fits`` (:func:`mcrender.mcmc.fit.fit_rows`): the posterior median of the
+    fitted model (dashed) with its 68% and 95% bands, and the posterior q* (vertical
+    line, its 95% credible interval shaded, on the efficiency panel).
 
     One row of three panels per scene.  Points: measured (error bars: ±2 standard
     errors of the variance; hollow where the tail diagnostics flag the variance
@@ -167,6 +175,13 @@ def variance_vs_q(
                     ls="none",
                 )
             axes[0].plot([], [], "o-", color=colour, label=variant)
+            fitted = next(
+                (f.get("fit") for f in fits or ()
+                 if f["scene_label"] == scene and f["variant"] == variant),
+                None,
+            )  # fmt: skip
+            if fitted is not None:
+                _fit_bands(axes, fitted, colour, i)
             curve = next(
                 (c for c in curves if c["scene"] == scene and c["variant"] == variant),
                 None,
@@ -232,10 +247,42 @@ def variance_vs_q(
         Line2D([], [], color="0.3", marker="*", ms=12, ls="",
                label="best efficiency (hollow: measured)"),
     ]  # fmt: skip
+    if any(f.get("fit") for f in fits or ()):
+        from matplotlib.patches import Patch
+
+        extra += [
+            Line2D([], [], color="0.3", ls="--",
+                   label="Bayesian fit: posterior median"),
+            Patch(color="0.3", alpha=0.3, label="fit: 68% / 95% bands"),
+            Line2D([], [], color="0.3", ls=":", label="posterior q* (95% shaded)"),
+        ]  # fmt: skip
     handles, _ = grid[0][0].get_legend_handles_labels()
     grid[0][1].legend(handles=handles + extra, fontsize=7, loc="upper right")
     fig.suptitle(title or "variance, cost and efficiency against q")
     return _save(fig, stem)
+
+
+def _fit_bands(axes, fitted: dict, colour, index: int = 0) -> None:
+    """Posterior bands of V(q), C(q), 1/(V C) and the posterior q* of one fit."""
+    bands = fitted["bands"]
+    q = np.asarray(bands["q"])
+    for ax, key in zip(axes, ("variance", "rays", "efficiency"), strict=True):
+        lo95, lo68, med, hi68, hi95 = (_numbers(b) for b in bands[key])
+        ax.fill_between(q, lo95, hi95, color=colour, alpha=0.10, lw=0)
+        ax.fill_between(q, lo68, hi68, color=colour, alpha=0.22, lw=0)
+        ax.plot(q, med, "--", color=colour, lw=1.0)
+    qs = fitted["q_star"]
+    if qs["median"] is None:
+        return
+    axes[2].axvline(qs["median"], color=colour, ls=":", lw=1.2)
+    axes[2].axvspan(*qs["ci95"], color=colour, alpha=0.08, lw=0)
+    axes[2].annotate(
+        f"posterior q* = {qs['median']:.2f}\n95% [{qs['ci95'][0]:.2f}, "
+        f"{qs['ci95'][1]:.2f}]",
+        (qs["median"], 0.03 + 0.1 * index), xycoords=("data", "axes fraction"),
+        fontsize=7,
+        color=colour, xytext=(4, 0), textcoords="offset points",
+    )  # fmt: skip
 
 
 def bias_vs_depth(rows: list[dict], stem: str | Path, title: str = "") -> list[Path]:
@@ -572,4 +619,48 @@ def power_curves(power: list[dict], stem: str | Path, title: str = "") -> list[P
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.suptitle(title or "power of the bias test against a known bias", fontsize=9)
+    return _save(fig, stem)
+
+
+def mcmc_efficiency(rows: list[dict], stem: str | Path, title: str = "") -> list[Path]:
+    """Per k: independent area sampling, path tracing and Metropolis (mcmc.study).
+
+    Left: variance per sample of the bounce-k image (image-averaged; for a chain,
+    per effective sample, every evaluation charged).  Middle: efficiency
+    1/(variance × rays).  Right: efficiency 1/(variance × seconds).  Hollow points:
+    the tail diagnostics distrust the variance (heavy tail).  A method whose chains
+    were too short for their autocorrelation time has no point (a hollow marker on
+    the axis: refused).
+    """
+    stem = Path(stem)
+    fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.2), layout="constrained")
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, method in enumerate(methods):
+        mine = sorted((r for r in rows if r["method"] == method), key=lambda r: r["k"])
+        k = np.asarray([r["k"] for r in mine], float) + 0.04 * (i - len(methods) / 2)
+        label = mine[0]["label"].rsplit(" k=", 1)[0]
+        for ax, key in zip(axes, ("variance", "efficiency_rays", "efficiency"),
+                           strict=True):  # fmt: skip
+            y = np.asarray([np.nan if r.get(key) is None else r[key] for r in mine])
+            ax.plot(k, y, "-", color=colours[i % len(colours)], label=label)
+            trusted = np.asarray([bool(r.get("reliable", True)) for r in mine])
+            for keep, face in ((trusted, None), (~trusted, "none")):
+                ax.plot(k[keep], y[keep], "o", color=colours[i % len(colours)],
+                        mfc=face)  # fmt: skip
+            refused = np.isnan(y)
+            if refused.any():
+                ax.plot(k[refused], np.zeros(refused.sum()), "o", mfc="none",
+                        color=colours[i % len(colours)], clip_on=False,
+                        transform=ax.get_xaxis_transform())  # fmt: skip
+    names = ("variance per (effective) sample", "efficiency 1/(variance × rays)",
+             "efficiency 1/(variance × seconds)")  # fmt: skip
+    for ax, name in zip(axes, names, strict=True):
+        ax.set_yscale("log")
+        ax.set_xlabel("path length k")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3, which="both")
+        ax.set_xticks(sorted({r["k"] for r in rows}))
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title or "Markov chain against independent estimators, per k")
     return _save(fig, stem)

@@ -29,6 +29,7 @@ CSV_COLUMNS = (
     "verdict", "exact",
     "rays_per_sample", "path_length",
     "seconds_per_sample", "efficiency", "efficiency_rays", "kurtosis", "max_share",
+    "tail_index", "tail_index_stderr", "tail_discrete", "tail_samples",
     "reliable", "diagnostics", "variance_theory", "rays_theory", "path_length_theory",
     "finite_variance_theory", "efficiency_rays_theory", "scene_label", "variant",
     "light_selection", "image", "label", "shadow_threshold", "shadow_floor",

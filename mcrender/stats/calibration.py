@@ -59,6 +59,7 @@ __all__ = [
     "power_from_blocks",
     "replicate",
     "check_arguments",
+    "require_experiment",
     "CalibrationResult",
     "calibrate",
     "DEFAULT_REPLICATIONS",
@@ -252,8 +253,32 @@ def _luminance(rgb) -> float:
     return float(np.dot(harness.LUMINANCE, np.asarray(rgb, np.float64)))
 
 
+def require_experiment(cfg, command: str = "calibrate") -> None:
+    """Refuse a config of another kind (``kind = "mcmc-study"``) before any work.
+
+    ``calibrate`` and ``test`` need an experiment config with analytic scenes (a
+    closed form per row); a study config has neither.
+
+    Raises:
+        mcrender.config.ConfigError: naming the file, its kind and the command.
+    """
+    if hasattr(cfg, "scenes") and hasattr(cfg, "estimators"):
+        return  # an experiment config (mcrender.config.ExperimentConfig)
+    from mcrender.config import ConfigError
+
+    kind = getattr(cfg, "kind", type(cfg).__name__)
+
+    raise ConfigError(
+        cfg.source, "kind",
+        f"{kind!r}: `mcrender {command}` applies to experiment configs with "
+        f"analytic scenes (closed forms), not to a {kind!r} config; run it with "
+        f"`mcrender run {cfg.source}`",
+    )  # fmt: skip
+
+
 def total_samples(cfg, replications: int, samples: int) -> int:
     """Samples :func:`calibrate` takes (the progress bar's total)."""
+    require_experiment(cfg)
     rows = sum(1 for s in cfg.scenes if not s.is_mesh) * len(cfg.estimators)
     return rows * replications * samples
 
@@ -284,6 +309,7 @@ def calibrate(
     from mcrender import runner
     from mcrender.scenes import analytic
 
+    require_experiment(cfg)
     n = int(cfg.samples if samples is None else samples)
     seed = int(cfg.seed if seed is None else seed)
     check_arguments(replications, n, alpha)

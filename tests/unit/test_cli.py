@@ -135,3 +135,20 @@ def test_test_command_reports_alpha_n_and_detectable_bias(tmp_path, capsys):
     assert all("detectable |bias| >=" in x for x in lines)
     # one Sidak split over the config's 3 rows: 1 - (1 - 1e-4)^(1/3)
     assert "alpha = 0.0001 (Sidak split, 3.33e-05 per test)" in out
+
+
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        (["--shadow-threshold", "-1"], "--shadow-threshold must be a number >= 0"),
+        (["--shadow-threshold", "1", "--shadow-floor", "0"], "--shadow-floor must"),
+        (["--shadow-threshold", "1", "--no-nee"], "needs --nee"),
+    ],
+)
+def test_render_shadow_roulette_errors_exit_2(tmp_path, capsys, extra, words):
+    out = tmp_path / "image.exr"
+    argv = ["render", "cornell-box", "--spp", "1", "-o", str(out), "-q", *extra]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and len(err.splitlines()) == 1
+    assert not out.exists()
