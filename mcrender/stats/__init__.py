@@ -22,11 +22,13 @@ from .moments import (
     variance_stderr,
 )
 from .tests import (
+    Chi2Result,
     Diagnostics,
     TailIndex,
     TestResult,
     batch_means_test,
     bias,
+    chi2_gof,
     diagnose,
     efficiency,
     holm,
@@ -65,6 +67,8 @@ __all__ = [
     "tail_index",
     "batch_means_test",
     "paired_test",
+    "Chi2Result",
+    "chi2_gof",
     "bias",
     "mse",
     "efficiency",

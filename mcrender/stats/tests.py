@@ -40,6 +40,8 @@ __all__ = [
     "tail_index",
     "batch_means_test",
     "paired_test",
+    "Chi2Result",
+    "chi2_gof",
     "bias",
     "mse",
     "efficiency",
@@ -754,3 +756,49 @@ def efficiency(variance: Any, cost: Any) -> Any:
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         e = 1.0 / (v * c)
     return _out(np.where((v == 0) & (c > 0), np.inf, e))
+
+
+class Chi2Result(NamedTuple):
+    """Outcome of :func:`chi2_gof`."""
+
+    statistic: float
+    dof: int
+    p_value: float  # upper tail; 0 when a sample fell in a cell of zero probability
+    pooled: int  # cells pooled because their expected count was below ``min_expected``
+
+    def reject(self, alpha: float) -> bool:
+        return self.p_value <= alpha
+
+
+def chi2_gof(observed, expected, min_expected: float = 5.0) -> Chi2Result:
+    """Pearson's χ² goodness of fit of counts against expected counts.
+
+    The design of the sampler tests of Mitsuba and PBRT: ``expected`` is N times the
+    pdf integrated over each cell (not renormalised, so a pdf that does not integrate
+    to 1 fails too); cells whose expected count is below ``min_expected`` are pooled
+    into one; a sample in a cell of zero probability gives χ² = inf (p = 0: immediate
+    failure, pooled or not).  Degrees of freedom: the cells after pooling, minus one.
+    """
+    observed = np.asarray(observed, np.float64).ravel()
+    expected = np.asarray(expected, np.float64).ravel()
+    if observed.shape != expected.shape:
+        raise ValueError(
+            f"observed and expected must have the same size, got {observed.size} "
+            f"and {expected.size}"
+        )
+    if np.any(expected < 0) or np.any(observed < 0):
+        raise ValueError("counts and expected counts must be >= 0")
+    small = expected < min_expected
+    if np.any((expected == 0.0) & (observed > 0.0)):  # an impossible sample
+        return Chi2Result(math.inf, max(int((~small).sum()), 1), 0.0, int(small.sum()))
+    obs = np.r_[observed[~small], observed[small].sum()]
+    exp = np.r_[expected[~small], expected[small].sum()]
+    if exp[-1] == 0.0 and obs[-1] == 0.0:
+        obs, exp = obs[:-1], exp[:-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(
+            exp > 0, (obs - exp) ** 2 / exp, np.where(obs > 0, np.inf, 0.0)
+        )
+    stat = float(np.sum(terms))
+    dof = max(obs.size - 1, 1)
+    return Chi2Result(stat, dof, float(_st.chi2.sf(stat, dof)), int(small.sum()))

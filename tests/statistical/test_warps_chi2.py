@@ -22,10 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy import stats as st
 
 from mcrender.sampling import streams
 from mcrender.sampling import warps as W
+from mcrender.stats import chi2_gof
 
 pytestmark = pytest.mark.statistical
 
@@ -49,21 +49,9 @@ def _uniforms(seed: int) -> jnp.ndarray:
 
 def chi2_test(observed: np.ndarray, expected: np.ndarray) -> tuple[float, int, float]:
     """χ² statistic, degrees of freedom and upper-tail p-value, cells with expected
-    count < 5 pooled into one (kept only if it holds samples or probability)."""
-    observed = np.asarray(observed, np.float64).ravel()
-    expected = np.asarray(expected, np.float64).ravel()
-    small = expected < 5.0
-    obs = np.r_[observed[~small], observed[small].sum()]
-    exp = np.r_[expected[~small], expected[small].sum()]
-    if exp[-1] == 0.0 and obs[-1] == 0.0:
-        obs, exp = obs[:-1], exp[:-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        terms = np.where(
-            exp > 0, (obs - exp) ** 2 / exp, np.where(obs > 0, np.inf, 0.0)
-        )
-    stat = float(np.sum(terms))
-    dof = obs.size - 1
-    return stat, dof, float(st.chi2.sf(stat, dof))
+    count < 5 pooled into one (``mcrender.stats.chi2_gof``)."""
+    r = chi2_gof(observed, expected)
+    return r.statistic, r.dof, r.p_value
 
 
 def _cell_probabilities(pdf_of_w, z_edges, n_phi: int, nodes: int = 6) -> np.ndarray:

@@ -297,3 +297,18 @@ def test_paired_test_far_more_powerful_with_shared_random_numbers() -> None:
     assert off.exact and off.reject
     with pytest.raises(ValueError, match="same shape"):
         T.paired_test(x[0], y[0, :10])
+
+
+def test_chi2_gof_pools_small_cells_and_fails_on_impossible_samples():
+    from mcrender.stats import chi2_gof
+
+    exp = np.array([100.0, 100.0, 2.0, 2.0, 0.0])
+    ok = chi2_gof([100, 100, 2, 2, 0], exp)
+    assert ok.statistic == 0.0 and ok.dof == 2 and ok.pooled == 3 and ok.p_value == 1.0
+    impossible = chi2_gof([100, 100, 0, 0, 0, 1], np.r_[exp, 0.0][[0, 1, 2, 3, 5, 4]])
+    assert impossible.p_value == 0.0  # a sample where p = 0 fails, though pooled
+    alone = chi2_gof([100, 100, 1], [100.0, 100.0, 0.0], min_expected=0.0)
+    assert alone.statistic == np.inf and alone.p_value == 0.0 and alone.reject(1e-9)
+    assert chi2_gof([150, 50], [100.0, 100.0]).reject(1e-4)
+    with pytest.raises(ValueError, match="same size"):
+        chi2_gof([1, 2], [1.0])
