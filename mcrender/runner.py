@@ -34,7 +34,14 @@ from mcrender.scenes import SceneError, analytic
 from mcrender.stats import harness, moments, tests
 from mcrender.types import Ray
 
-__all__ = ["ExperimentResult", "run_experiment", "Y"]
+__all__ = [
+    "ExperimentResult",
+    "run_experiment",
+    "query_ray",
+    "theory_columns",
+    "run_metadata",
+    "Y",
+]
 
 #: Index of the luminance channel in harness statistics.
 Y = 3
@@ -75,7 +82,8 @@ def _luminance(rgb) -> float:
     return float(np.dot(harness.LUMINANCE, rgb))
 
 
-def _query(cfg: ExperimentConfig) -> Ray:
+def query_ray(cfg: ExperimentConfig) -> Ray:
+    """The config's query ray (direction normalised) of its analytic scenes."""
     d = np.asarray(cfg.query.direction, np.float64)
     d = d / np.linalg.norm(d)
     return Ray(np.asarray(cfg.query.origin, np.float32), d.astype(np.float32))
@@ -113,7 +121,7 @@ def run_experiment(
 
         return study.run(cfg, on_samples)
     started = time.perf_counter()
-    ray = _query(cfg)
+    ray = query_ray(cfg)
     n_rows = len(cfg.scenes) * len(cfg.estimators)
     alpha_row = float(tests.sidak(cfg.alpha, n_rows))
     rows: list[dict] = []
@@ -188,7 +196,7 @@ def run_experiment(
             )
             rows.append(row)
             per_bounce.append(bounce)
-    metadata = _metadata(cfg, time.perf_counter() - started, alpha_row)
+    metadata = run_metadata(cfg, time.perf_counter() - started, alpha_row)
     metadata["tail_index_samples"] = {  # how the rows' tail_index was measured
         "max": TAIL_SAMPLES, "batch": TAIL_BATCH, "cost": TAIL_COST,
         "addresses": "samples [n, n + tail_samples) of each row's query and seed",
@@ -307,7 +315,8 @@ def _theory_curves(cfg: ExperimentConfig, ray) -> list[dict]:
                 continue
             seen.add(variant)
             points = [
-                _theory(scene, replace(est_cfg, q=float(q)), in_cap) for q in THEORY_Q
+                theory_columns(scene, replace(est_cfg, q=float(q)), in_cap)
+                for q in THEORY_Q
             ]
             if points[0]["variance_theory"] is None:
                 continue
@@ -449,7 +458,7 @@ def _row(
         "scene_label": scene_cfg.label,
         "variant": _variant(est_cfg),
     }
-    row.update(_theory(scene, est_cfg, in_cap))
+    row.update(theory_columns(scene, est_cfg, in_cap))
     if row.get("finite_variance_theory") is False:
         row["reliable"] = False
         row["diagnostics"] = "; ".join(
@@ -546,7 +555,7 @@ def _variant(est_cfg) -> str:
     return f"{label} throughput-rr N0={est_cfg.start_depth}"
 
 
-def _theory(scene, est_cfg, in_cap) -> dict:
+def theory_columns(scene, est_cfg, in_cap) -> dict:
     """Closed-form variance and cost, where the sphere theory applies (else None)."""
     keys = ("variance_theory", "rays_theory", "path_length_theory",
             "finite_variance_theory", "efficiency_rays_theory")  # fmt: skip
@@ -616,7 +625,8 @@ def _index(x) -> float | None:
     return None if math.isnan(x) else x
 
 
-def _metadata(cfg: ExperimentConfig, wall: float, alpha_row: float) -> dict:
+def run_metadata(cfg: ExperimentConfig, wall: float, alpha_row: float) -> dict:
+    """The metadata block of results.json (config, versions, levels, wall time)."""
     return {
         "mcrender_version": mcrender.__version__,
         "jax_version": jax.__version__,

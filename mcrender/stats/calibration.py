@@ -314,7 +314,7 @@ def calibrate(
     seed = int(cfg.seed if seed is None else seed)
     check_arguments(replications, n, alpha)
     started = time.perf_counter()
-    ray = runner._query(cfg)
+    ray = runner.query_ray(cfg)
     rows: list[dict] = []
     power: list[dict] = []
     p_values: dict = {}
@@ -328,7 +328,7 @@ def calibrate(
         exact_l = _luminance(analytic.radiance(scene, in_cap))
         for est_cfg in cfg.estimators:
             estimator, params = est_cfg.build()
-            theory = runner._theory(scene, est_cfg, in_cap)
+            theory = runner.theory_columns(scene, est_cfg, in_cap)
             label = f"{scene_cfg.label} {est_cfg.label}"
             fixed = est_cfg.termination == "fixed"
             bias = (
@@ -370,11 +370,7 @@ def calibrate(
                 if variance_theory is not None and math.isfinite(variance_theory)
                 else pooled_sd
             )
-            heavy_tail = (
-                not tail.discrete
-                and math.isfinite(tail.index)
-                and tail.index + 1.96 * tail.stderr < 4.0
-            )
+            heavy_tail = bool(tests.heavier_than(tail))
             exact = bool(np.all(test.exact))
             if fixed:
                 kind = "biased"
@@ -449,7 +445,7 @@ def calibrate(
         "ks_level": KS_LEVEL,
         "skipped_mesh_rows": skipped,
         "wall_seconds": time.perf_counter() - started,
-        **{k: v for k, v in runner._metadata(cfg, 0.0, alpha).items()
+        **{k: v for k, v in runner.run_metadata(cfg, 0.0, alpha).items()
            if k in ("mcrender_version", "jax_version", "numpy_version", "python",
                     "platform", "devices", "date", "git_commit")},
     }  # fmt: skip

@@ -38,6 +38,7 @@ __all__ = [
     "diagnose",
     "TailIndex",
     "tail_index",
+    "heavier_than",
     "batch_means_test",
     "paired_test",
     "Chi2Result",
@@ -412,10 +413,7 @@ def diagnose(
         ti = tail_index(samples)
         index = np.broadcast_to(np.asarray(ti.index, np.float64), np.shape(n))
         se_index = np.broadcast_to(np.asarray(ti.stderr, np.float64), np.shape(n))
-        z = _st.norm.isf((1.0 - _check_alpha(tail_index_level)) / 2.0)
-        with np.errstate(invalid="ignore"):
-            upper = index + z * se_index
-        fat = checked & (upper < tail_index_threshold) & ~np.asarray(ti.discrete)
+        fat = checked & heavier_than(ti, tail_index_threshold, tail_index_level)
     reliable = ~(few | nonfinite | heavy | noisy | fat)
 
     batch = n.ndim > 0
@@ -468,6 +466,7 @@ def diagnose(
             )
     if fat.any():
         i = _where_worst(-index, fat) if batch else ()
+        z = _st.norm.isf((1.0 - _check_alpha(tail_index_level)) / 2.0)
         what = (
             "the variance is infinite"
             if index[i] + z * se_index[i] < 2.0
@@ -802,3 +801,16 @@ def chi2_gof(observed, expected, min_expected: float = 5.0) -> Chi2Result:
     stat = float(np.sum(terms))
     dof = max(obs.size - 1, 1)
     return Chi2Result(stat, dof, float(_st.chi2.sf(stat, dof)), int(small.sum()))
+
+
+def heavier_than(tail: TailIndex, threshold: float = 4.0, level: float = 0.95):
+    """Whether a tail index is *significantly* below ``threshold``: the upper end of
+    its two-sided ``level`` interval (normal, ``index ± z stderr``) is below it, and
+    the tail is not a lattice (where Hill's estimator means nothing).  With
+    ``threshold = 4`` the fourth moment is infinite, so a t-test is unreliable; with 2,
+    the variance.  The rule of :func:`diagnose` and of ``mcrender calibrate``."""
+    z = _st.norm.isf((1.0 - _check_alpha(level)) / 2.0)
+    index = np.asarray(tail.index, np.float64)
+    with np.errstate(invalid="ignore"):
+        upper = index + z * np.asarray(tail.stderr, np.float64)
+    return _out((upper < threshold) & ~np.asarray(tail.discrete))

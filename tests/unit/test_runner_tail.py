@@ -132,7 +132,7 @@ def _furnace_run(n: int, q: float = 0.3, seed: int = 3):
     )
     est, params = cfg.estimators[0].build()
     scene = cfg.scenes[0].build()
-    ray = runner._query(cfg)
+    ray = runner.query_ray(cfg)
     result = harness.run(est, scene, ray, params, n, seed=seed, record_depth=1)
     return est, scene, ray, params, result
 
