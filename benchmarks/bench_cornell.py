@@ -287,25 +287,12 @@ def main(argv=None) -> int:
         "lane_occupancy": statistics.median(i.result.lane_occupancy for i in ours),
         "compile_seconds": warm.compile_seconds,
     }
-    if no_compaction:
-        pairs = zip(ours, no_compaction, strict=True)
-        gains = [i.paths_per_second / b for i, b in pairs]
-        fig["no_compaction_paths_per_second"] = statistics.median(no_compaction)
-        fig["gain_over_no_compaction"] = statistics.median(gains)
-        print(
-            f"no compaction: {statistics.median(no_compaction) / 1e6:.3f} M paths/s; "
-            f"compaction / none (median of per-repeat ratios) "
-            f"{fig['gain_over_no_compaction']:.3f}"
-        )
-    if baseline:
-        gains = [i.paths_per_second / b for i, b in zip(ours, baseline, strict=True)]
-        fig["triangles_only_paths_per_second"] = statistics.median(baseline)
-        fig["gain_over_triangles_only"] = statistics.median(gains)
-        print(
-            f"triangles only: {statistics.median(baseline) / 1e6:.3f} M paths/s; "
-            f"parallelograms / triangles (median of per-repeat ratios) "
-            f"{fig['gain_over_triangles_only']:.3f}"
-        )
+    for key, label, ratio, runs in (
+        ("no_compaction", "no compaction", "compaction / none", no_compaction),
+        ("triangles_only", "triangles only", "parallelograms / triangles", baseline),
+    ):
+        if runs:
+            _baseline_gain(fig, key, label, ratio, ours, runs)
     print(
         f"mcrender: {pps / 1e6:.3f} M paths/s, {rps / 1e6:.3f} M rays/s "
         f"(median of {args.repeats}; {rays_per_path:.3f} rays/path, "
@@ -392,6 +379,17 @@ def main(argv=None) -> int:
             np.savez(args.save / "mitsuba_reference.npz", mean=ref_mean, stderr=ref_se)
         mi.close()
     return _finish(args, fig, images)
+
+
+def _baseline_gain(fig: dict, key: str, label: str, ratio: str, ours, runs) -> None:
+    """Record and print a baseline's paths/s and the median per-repeat gain over it."""
+    gains = [i.paths_per_second / b for i, b in zip(ours, runs, strict=True)]
+    fig[f"{key}_paths_per_second"] = statistics.median(runs)
+    fig[f"gain_over_{key}"] = statistics.median(gains)
+    print(
+        f"{label}: {statistics.median(runs) / 1e6:.3f} M paths/s; {ratio} (median of "
+        f"per-repeat ratios) {fig[f'gain_over_{key}']:.3f}"
+    )
 
 
 def _finish(args, fig: dict, images) -> int:

@@ -649,7 +649,9 @@ def _write_image(path: Path, image, row: dict, cfg) -> None:
                          "luminance.stderr": image.stderr_y.astype(np.float32)},
                   attributes=attributes)  # fmt: skip
     images.write_png_preview(path.with_suffix(".png"), image.rgb)
-    y_variance = image.variance @ np.array([0.2126, 0.7152, 0.0722])
+    from mcrender.types import LUMINANCE
+
+    y_variance = image.variance @ np.asarray(LUMINANCE)
     plots.heat_map(
         y_variance,
         path.with_suffix(".variance.png"),

@@ -13,6 +13,8 @@ import jax
 Array = jax.Array
 
 __all__ = [
+    "LUMINANCE",
+    "luminance",
     "Array",
     "Ray",
     "Hit",
@@ -23,6 +25,16 @@ __all__ = [
     "WalkStep",
     "Estimator",
 ]
+
+#: Rec. 709 / sRGB-primaries luminance weights of linear RGB: the scalar statistic of
+#: the harness, light selection by power, shadow-ray roulette and the image tests.
+LUMINANCE = (0.2126, 0.7152, 0.0722)
+
+
+def luminance(rgb):
+    """Luminance of linear RGB [..., 3] (jax or numpy), written out element-wise."""
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return LUMINANCE[0] * r + LUMINANCE[1] * g + LUMINANCE[2] * b
 
 
 class Ray(NamedTuple):

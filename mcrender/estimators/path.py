@@ -45,7 +45,7 @@ from mcrender import termination
 from mcrender.geometry import dot, to_world
 from mcrender.sampling import streams, warps
 from mcrender.scenes import base
-from mcrender.types import Estimator, Ray, StepOutput
+from mcrender.types import Estimator, Ray, StepOutput, luminance
 
 __all__ = ["PathOptions", "PathParams", "PathState", "build"]
 
@@ -137,11 +137,6 @@ def _mis_weight(kind: str, pdf_a, pdf_b):
         pdf_a, pdf_b = pdf_a * pdf_a, pdf_b * pdf_b
     total = pdf_a + pdf_b
     return jnp.where(total > 0.0, pdf_a / jnp.where(total > 0.0, total, 1.0), 0.0)
-
-
-def _luminance(c):
-    """Rec. 709 luminance of an RGB value (the harness's scalar statistic)."""
-    return 0.2126 * c[..., 0] + 0.7152 * c[..., 1] + 0.0722 * c[..., 2]
 
 
 def _init(key, scene, ray: Ray, params: PathParams) -> PathState:
@@ -247,7 +242,7 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
             # contribution; weight a traced one by 1/P (floor > 0: every light with
             # c > 0 is tested)
             c = jnp.where(ok, nee, 0.0)
-            p_trace = termination.shadow_probability(params.shadow, _luminance(c))
+            p_trace = termination.shadow_probability(params.shadow, luminance(c))
             traced = ok & (streams.uniforms(state.key, k + 1, 2)[0] < p_trace)
             if options.roulette_reweighting:
                 nee = nee / jnp.where(traced, p_trace, 1.0)

@@ -120,6 +120,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mcrender.types import LUMINANCE
+
 __all__ = [
     "PARAMETERS",
     "PRIORS",
@@ -298,7 +300,7 @@ def sphere_model(
     """
     from mcrender.scenes import analytic
 
-    lum = np.array([0.2126, 0.7152, 0.0722])
+    lum = np.asarray(LUMINANCE)
     rho = float(lum @ np.asarray(scene.albedo, np.float64))
     le = float(lum @ np.asarray(scene.emission, np.float64))
     a = analytic.area_fraction(scene)

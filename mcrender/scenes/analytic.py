@@ -28,7 +28,7 @@ import numpy as np
 from mcrender.geometry import intersect_sphere_inside
 from mcrender.sampling import warps
 from mcrender.scenes import base
-from mcrender.types import EmitterSample, Hit, Ray
+from mcrender.types import LUMINANCE, EmitterSample, Hit, Ray
 
 __all__ = [
     "SphereScene",
@@ -511,4 +511,4 @@ def estimator_moments(
     )
 
 
-_LUM = np.array([0.2126, 0.7152, 0.0722])
+_LUM = np.asarray(LUMINANCE)

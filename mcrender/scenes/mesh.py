@@ -74,6 +74,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from mcrender import types
 from mcrender.scenes.base import SceneError
 from mcrender.scenes.camera import Camera
 from mcrender.scenes.triangles import LIGHT_SELECTION, TriangleScene
@@ -91,7 +92,7 @@ __all__ = [
 ]
 
 #: Rec. 709 / sRGB-primaries luminance weights of linear RGB.
-LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
+LUMINANCE_WEIGHTS = types.LUMINANCE
 
 #: File suffixes :func:`load` reads.
 SUPPORTED_SUFFIXES = (".obj", ".ply", ".gltf", ".glb")

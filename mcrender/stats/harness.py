@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mcrender import types
 from mcrender.estimators.core import sample
 from mcrender.sampling.streams import SampleKey
 from mcrender.stats import moments as mom
@@ -50,7 +51,7 @@ from mcrender.types import Estimator, Ray
 __all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count"]
 
 #: Rec. 709 luminance weights: the 4th channel of every statistic is Y.
-LUMINANCE = (0.2126, 0.7152, 0.0722)
+LUMINANCE = types.LUMINANCE
 
 DEFAULT_CHUNK = 1 << 20
 DEFAULT_LANES = 1 << 12

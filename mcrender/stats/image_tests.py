@@ -34,11 +34,12 @@ from typing import NamedTuple
 import numpy as np
 from scipy import stats as _st
 
+from mcrender import types
 from mcrender.stats.tests import holm
 
 __all__ = ["ImageTestResult", "compare_images", "benjamini_hochberg", "block_reduce"]
 
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+LUMINANCE = np.asarray(types.LUMINANCE)
 
 
 class ImageTestResult(NamedTuple):

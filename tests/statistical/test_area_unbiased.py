@@ -83,6 +83,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _queries import RAYS  # the two off-centre query rays
 
 from mcrender import termination as T
 from mcrender.estimators import area, path
@@ -103,15 +104,6 @@ N_TERMS = 100_000  # samples per query, family (a) (cap)
 N_FURNACE = 20_000  # family (a) in the furnace, where every row is exact
 N_RR = 40_000  # samples per query, family (b)
 
-RAYS = Ray(
-    np.float32([[0.3, -0.2, -0.4], [0.0, 0.1, 0.2]]),
-    np.float32(
-        [
-            np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0]),
-            np.array([0.2, -0.1, -1.0]) / np.linalg.norm([0.2, -0.1, -1.0]),
-        ]
-    ),
-)
 
 
 # --- scenes, samplers, policies -------------------------------------------------------

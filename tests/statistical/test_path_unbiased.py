@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from _queries import RAYS  # the two off-centre query rays
 
 from mcrender import termination as T
 from mcrender.estimators import PathOptions, PathParams, path
@@ -60,15 +61,6 @@ STEPS = 200_000  # walk steps (vertices) per query and run: n = STEPS / (1 + E[l
 # resolve a 1e-8 systematic rounding error).
 RTOL32, ATOL32 = 2e-5, 1e-7
 
-RAYS = Ray(
-    np.float32([[0.3, -0.2, -0.4], [0.0, 0.1, 0.2]]),
-    np.float32(
-        [
-            np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0]),
-            np.array([0.2, -0.1, -1.0]) / np.linalg.norm([0.2, -0.1, -1.0]),
-        ]
-    ),
-)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ import functools
 
 import numpy as np
 import pytest
+from _queries import RAYS  # the two off-centre query rays
 
 from mcrender import termination as T
 from mcrender.estimators import PathOptions, PathParams, path
@@ -36,15 +37,6 @@ pytestmark = pytest.mark.statistical
 
 ALPHA = 1e-4
 N = 60_000
-RAYS = Ray(
-    np.float32([[0.3, -0.2, -0.4], [0.0, 0.1, 0.2]]),
-    np.float32(
-        [
-            np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0]),
-            np.array([0.2, -0.1, -1.0]) / np.linalg.norm([0.2, -0.1, -1.0]),
-        ]
-    ),
-)
 SHADOWS = ((0.3, 0.1), (1.0, 0.02), (3.0, 0.1))
 POLICIES = {
     "fixed3": (T.FixedDepth(3), 3),

@@ -477,7 +477,8 @@ def test_shadow_roulette_skips_rays_and_reweights_the_traced_ones() -> None:
     l1 = np.asarray(info.per_bounce)[0, :, 1, :] @ lum
     nonzero = l1[l1 > 0.0]
     np.testing.assert_allclose(nonzero, c / p0, rtol=1e-4)
-    # the ray is traced with probability P0 (binomial: ±5 sd) and counted only then
+    # the ray is traced with probability P0 and counted only then (binomial, ±5 sd:
+    # a false alarm with probability 6e-7 for a correct estimator; the seed is fixed)
     rays = np.asarray(info.rays)[0] - 2  # minus the camera and extension rays
     traced = rays.mean()
     assert abs(traced - p0) < 5.0 * np.sqrt(p0 * (1 - p0) / rays.size)
