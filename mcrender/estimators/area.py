@@ -240,6 +240,7 @@ def term_from_uniforms(options, scene, params, vertex_uniforms, x0: Hit, k):
 
 
 def _step(options: AreaOptions, state: AreaState, scene, params: AreaParams):
+    termination.require_single(params.termination, "the area estimator")
     ops = base.ops(scene)
     k = state.term
     rays = jnp.ones((), jnp.int32)
@@ -255,10 +256,11 @@ def _step(options: AreaOptions, state: AreaState, scene, params: AreaParams):
     contribution = state.weight * value
     # --- how many terms: the policy acts on the term index ----------------------------
     u = streams.uniforms(state.key, k + 1, 3)[0]
-    survive, rr_weight, p = termination.decide(
-        params.termination, jnp.ones(3, jnp.float32), k, u
+    decision = termination.decide(
+        params.termination, termination.vertex(k, jnp.ones(3, jnp.float32)), u
     )
-    survive = survive & x0.valid
+    rr_weight, p = decision.weight, decision.factor
+    survive = (decision.count > 0) & x0.valid
     new_state = state._replace(x0=x0, term=k + 1, weight=state.weight * rr_weight)
     out = StepOutput(
         contribution=contribution,

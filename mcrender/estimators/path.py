@@ -11,7 +11,7 @@ At each vertex x_k the walk (PBRT-style, with the lecture's weights w_k):
    G = cos θ_x cos θ_y / r²), then traces the extension ray.  With
    ``shadow_roulette`` the shadow ray is itself subject to roulette: traced with a
    probability P that grows with its unoccluded contribution (above a floor), and
-   weighted by 1/P (``termination.ShadowRoulette``).
+   weighted by 1/P (:mod:`mcrender.termination.shadow`).
 
 So term L_{k+1} — whether it comes from NEE at x_k or from emission found at x_{k+1} —
 carries the same weight w_{k+1}, and FixedDepth(N) computes exactly L_0 … L_N.
@@ -45,7 +45,7 @@ from mcrender import termination
 from mcrender.geometry import dot, to_world
 from mcrender.sampling import streams, warps
 from mcrender.scenes import base
-from mcrender.types import Estimator, Ray, StepOutput, luminance
+from mcrender.types import Estimator, Ray, StepOutput
 
 __all__ = ["PathOptions", "PathParams", "PathState", "build"]
 
@@ -118,7 +118,7 @@ class PathParams(NamedTuple):
     """
 
     termination: termination.Termination
-    shadow: termination.ShadowRoulette = termination.NO_SHADOW_ROULETTE
+    shadow: termination.Termination = termination.NO_SHADOW_ROULETTE
 
 
 class PathState(NamedTuple):
@@ -154,6 +154,7 @@ def _init(key, scene, ray: Ray, params: PathParams) -> PathState:
 
 
 def _step(options: PathOptions, state: PathState, scene, params: PathParams):
+    termination.require_single(params.termination, "the path estimator")
     ops = base.ops(scene)
     hit = ops.intersect(scene, Ray(state.origin, state.direction))
     k = state.depth
@@ -191,8 +192,11 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
     beta_next = beta * bsdf_weight
 
     # --- termination: compute term k + 1 or stop -------------------------------------
-    survive, rr_weight, p = termination.decide(params.termination, beta_next, k, u[2])
-    survive = survive & hit.valid
+    decision = termination.decide(
+        params.termination, termination.vertex(k, beta_next, hit.point, n), u[2]
+    )
+    rr_weight, p = decision.weight, decision.factor
+    survive = (decision.count > 0) & hit.valid
     if not options.roulette_reweighting:
         rr_weight = jnp.ones_like(rr_weight)
     if options.scoring == "collision":
@@ -242,8 +246,13 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
             # contribution; weight a traced one by 1/P (floor > 0: every light with
             # c > 0 is tested)
             c = jnp.where(ok, nee, 0.0)
-            p_trace = termination.shadow_probability(params.shadow, luminance(c))
-            traced = ok & (streams.uniforms(state.key, k + 1, 2)[0] < p_trace)
+            shadow = termination.decide(
+                params.shadow,
+                termination.vertex(k, c, light.point, light.normal),
+                streams.uniforms(state.key, k + 1, 2)[0],
+            )
+            p_trace = shadow.factor
+            traced = ok & (shadow.count > 0)
             if options.roulette_reweighting:
                 nee = nee / jnp.where(traced, p_trace, 1.0)
             nee = jnp.where(traced & visible, 1.0, 0.0) * nee

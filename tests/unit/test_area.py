@@ -283,13 +283,15 @@ def test_options_validate_and_label() -> None:
 
 
 def test_sweeps_compile_once() -> None:
-    """q, N0, the policy kind, the two mixture weights, albedo, cap and seed are
-    traced: a sweep over them for one estimator and record depth runs one program."""
+    """q, N0, the two mixture weights, albedo, cap and seed are traced: a sweep over
+    them for one estimator, policy and record depth runs one program (another
+    policy is one more program, whose own sweep compiles no more)."""
+    _run(_params(T.FixedDepth(0)))
     _run(_params())
     before = harness.trace_count()
     for q, start in ((0.05, 0), (0.6, 0), (0.95, 0), (0.3, 2), (0.6, 2)):
         _run(_params(T.RussianRoulette(q, start)))
-    for policy in (T.FixedDepth(0), T.FixedDepth(5), T.ThroughputRoulette(1, 0.5)):
+    for policy in (T.FixedDepth(0), T.FixedDepth(5)):
         _run(_params(policy))
     for weights in ((0.0, 0.0), (0.3, 0.6), (1.0, 1.0), (0.9, 0.1)):
         _run(_params(T.RussianRoulette(0.5), weights))

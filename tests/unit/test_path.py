@@ -273,13 +273,16 @@ def test_sweeps_compile_once() -> None:
     )
     for seed in (1, 2, 2**32 - 1):
         harness.run(est, _cap(), RAYS, _params(), N, seed=seed, record_depth=DEPTH)
-    for policy in (
-        T.FixedDepth(3),
-        T.ThroughputRoulette(),
-        T.ThroughputRoulette(2, 0.5),
-    ):
-        harness.run(est, _cap(), RAYS, _params(policy), N, record_depth=DEPTH)
     assert harness.trace_count() == before
+    # another policy is another program, once: its own params sweep compiles no more
+    for sweep in (
+        (T.FixedDepth(3), T.FixedDepth(5)),
+        (T.ThroughputRoulette(), T.ThroughputRoulette(2, 0.5)),
+    ):
+        harness.run(est, _cap(), RAYS, _params(sweep[0]), N, record_depth=DEPTH)
+        before = harness.trace_count()
+        harness.run(est, _cap(), RAYS, _params(sweep[1]), N, record_depth=DEPTH)
+        assert harness.trace_count() == before
     # an estimator built again from equal options is the same one (memoised)
     assert path.build(PathOptions(**vars(OPTIONS))) is est
     harness.run(
@@ -500,5 +503,5 @@ def test_shadow_roulette_sweep_compiles_once() -> None:
     for threshold in (0.0, 0.01, 0.3, 5.0):
         for floor in (0.02, 0.5, 1.0):
             run(PathParams(T.RussianRoulette(0.3), T.shadow_roulette(threshold, floor)))
-    run(PathParams(T.ThroughputRoulette(2), T.shadow_roulette(np.float64(0.3))))
+    run(PathParams(T.RussianRoulette(0.6, 2), T.shadow_roulette(np.float64(0.3))))
     assert harness.trace_count() == before

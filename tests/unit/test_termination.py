@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,8 +59,8 @@ def _expected_survive_weight(policy, beta, depth) -> tuple[float, float, float]:
     """E_u[survive · weight] with u uniform on the stream's 2^-24 grid, computed
     exactly: survive iff u < p, so P(survive) = ceil(p 2^24) / 2^24."""
     u_probe = jnp.float32(0.0)
-    _, weight, p = T.decide(policy, jnp.asarray(beta, jnp.float32), depth, u_probe)
-    p, weight = float(p), float(weight)
+    d = T.decide(policy, T.vertex(depth, jnp.asarray(beta, jnp.float32)), u_probe)
+    p, weight = float(d.factor), float(d.weight)
     return np.ceil(p * GRID) / GRID * weight, p, weight
 
 
@@ -87,51 +89,88 @@ def test_expected_survive_weight_is_one(policy) -> None:
                 assert weight == 0.0 and e == 0.0
 
 
+def _decide(policy, depth, u, beta=None):
+    beta = jnp.ones(3, jnp.float32) if beta is None else beta
+    d = T.decide(policy, T.vertex(depth, beta), u)
+    return d.count > 0, d.weight, d.factor
+
+
 def test_decide_threshold_and_weight() -> None:
     policy = T.RussianRoulette(0.25)
     p = np.float32(0.75)
     below = np.nextafter(p, np.float32(0.0))
     for u, survive in ((0.0, True), (below, True), (p, False), (0.9999999, False)):
-        s, w, pp = T.decide(policy, jnp.ones(3), 0, jnp.float32(u))
+        s, w, pp = _decide(policy, 0, jnp.float32(u))
         assert bool(s) is survive and float(pp) == p
         assert float(w) == pytest.approx(1.0 / 0.75, rel=1e-7)
-    s, w, pp = T.decide(T.FixedDepth(2), jnp.ones(3), 2, jnp.float32(0.0))
+    s, w, pp = _decide(T.FixedDepth(2), 2, jnp.float32(0.0))
     assert not bool(s) and float(w) == 0.0 and float(pp) == 0.0
     # the fraction of a grid of uniforms that survives is p
     u = (np.arange(GRID // 256) * 256).astype(np.float32) / GRID
-    s, w, _ = jax.vmap(T.decide, in_axes=(None, None, None, 0))(
-        policy, jnp.ones(3), 5, u
-    )
+    s, w, _ = jax.vmap(_decide, in_axes=(None, None, 0))(policy, 5, u)
     assert float(np.mean(np.asarray(s))) == 0.75
     assert float(np.mean(np.asarray(s) * np.asarray(w))) == pytest.approx(1.0, rel=1e-7)
 
 
-def test_policies_share_one_pytree_structure() -> None:
-    """FixedDepth, RussianRoulette and ThroughputRoulette differ only in array values,
-    so a sweep over policies and their parameters compiles once."""
-    policies = [
-        T.FixedDepth(3),
-        T.RussianRoulette(0.3),
-        T.RussianRoulette(0.6, 2),
-        T.ThroughputRoulette(),
-    ]
-    structs = {jax.tree.structure(p) for p in policies}
-    assert len(structs) == 1
-    avals = {tuple((x.shape, x.dtype) for x in jax.tree.leaves(p)) for p in policies}
-    assert len(avals) == 1
+def test_a_sweep_over_params_compiles_once_per_policy() -> None:
+    """A policy's params are leaves and the policy is static: a sweep over q, N0, N
+    or the cap compiles once per policy; another policy is another program."""
+    sweeps = {
+        "fixed": [T.FixedDepth(3), T.FixedDepth(7), T.FixedDepth(0)],
+        "roulette": [T.RussianRoulette(0.3), T.RussianRoulette(0.6, 2)],
+        "throughput": [T.ThroughputRoulette(), T.ThroughputRoulette(4, 0.5)],
+    }
     traces = []
 
     @jax.jit
     def f(policy, beta, depth):
-        traces.append(1)
+        traces.append(policy.policy.name)
         return T.survival_probability(policy, beta, depth)
 
-    for p in policies:
-        f(p, jnp.ones(3), jnp.int32(4))
-    assert len(traces) == 1
+    for name, policies in sweeps.items():
+        assert len({jax.tree.structure(p) for p in policies}) == 1
+        for p in policies:
+            f(p, jnp.ones(3), jnp.int32(4))
+        assert traces.count(name) == 1
+    assert len(traces) == 3
     # traced q: RussianRoulette built inside jit from an array
     g = jax.jit(lambda q: T.survival_probability(T.RussianRoulette(q), jnp.ones(3), 1))
     np.testing.assert_allclose(g(jnp.float32(0.4)), 0.6, rtol=1e-7)
+
+
+class _SplitParams(NamedTuple):
+    factor: jax.Array
+
+
+SPLIT = T.TerminationPolicy("test-split", lambda params, v: params.factor, 4.0)
+
+
+@pytest.mark.parametrize("r", [0.3, 1.0, 1.25, 2.5, 3.0])
+def test_decide_draws_count_with_mean_r_and_weight_one_over_r(r: float) -> None:
+    """A splitting factor r > 1: count is floor(r) or floor(r) + 1 with E[count] = r,
+    each continuation weighs 1/r, so E[count · weight] = 1 (exactly on the u grid)."""
+    policy = T.bind(SPLIT, _SplitParams(jnp.float32(r)))
+    u = (np.arange(GRID // 256) * 256).astype(np.float32) / GRID
+    d = jax.vmap(lambda x: T.decide(policy, T.vertex(0, jnp.ones(3)), x))(u)
+    count = np.asarray(d.count)
+    assert set(np.unique(count)) <= {int(np.floor(r)), int(np.floor(r)) + 1}
+    assert np.mean(count) == pytest.approx(r, abs=1.0 / len(u))
+    assert float(d.weight[0]) == pytest.approx(1.0 / r, rel=1e-7)
+
+
+def test_walks_without_a_branch_stack_refuse_a_splitting_policy() -> None:
+    from mcrender.estimators import path
+    from mcrender.scenes import analytic
+    from mcrender.stats import harness
+    from mcrender.types import Ray
+
+    policy = T.bind(SPLIT, _SplitParams(jnp.float32(1.5)))
+    ray = Ray(np.zeros(3, np.float32), np.array([0, 0, 1], np.float32))
+    with pytest.raises(ValueError, match="may split"):
+        harness.samples(
+            path.build(), analytic.furnace_sphere(1.0, 0.5), ray, path.PathParams(policy),
+            4,
+        )
 
 
 def test_describe() -> None:

@@ -1,0 +1,365 @@
+"""Declared settings: one description of a plugin's fields, read by configs and the CLI.
+
+A plugin (termination policy, estimator, study) declares its host-side settings as a
+frozen dataclass whose fields carry a :class:`Domain` in their metadata::
+
+    @dataclass(frozen=True)
+    class RouletteConfig:
+        q: float = setting(Number(0.0, 1.0, open_low=True, open_high=True),
+                           "termination probability; survivors weigh 1/(1 - q)")
+        start_depth: int = setting(Integer(0, MAX_DEPTH), "bounces before roulette",
+                                   default=0)
+
+and this module turns that one declaration into the parsing and validation of a
+config table (:func:`parse`, errors name the file and the key), into ``argparse``
+flags (:func:`add_arguments` / :func:`from_arguments`, errors name the flag) and into
+checks of the library constructors (:func:`check`).  The validation is therefore
+written once per field, whoever supplies the value.
+
+Floor 1: imports nothing from mcrender.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import MISSING, dataclass
+
+__all__ = [
+    "ConfigError",
+    "Checker",
+    "Domain",
+    "Integer",
+    "Number",
+    "Boolean",
+    "Choice",
+    "setting",
+    "settings_fields",
+    "parse",
+    "check",
+    "add_arguments",
+    "from_arguments",
+    "kind_of",
+]
+
+#: Depth bound of every walk: a documented maximum so that a config cannot ask for a
+#: walk that never ends (nothing escapes a closed furnace) or overflows int32.
+MAX_DEPTH = 100_000
+
+
+class ConfigError(ValueError):
+    """A config problem; ``str()`` is one line naming the file and the key."""
+
+    def __init__(self, source: str, key: str, message: str):
+        self.source, self.key, self.message = source, key, message
+        where = f"{source}: {key}: " if key else f"{source}: "
+        super().__init__(where + message)
+
+
+def kind_of(value) -> str:
+    """'an integer', 'a string', ...: the TOML kind of a parsed value, for messages."""
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
+
+
+class Checker:
+    """Validation of parsed TOML values; the first problem raises a ConfigError."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, message: str):
+        raise ConfigError(self.source, key, message)
+
+    def table(self, value, key: str) -> dict:
+        if not isinstance(value, dict):
+            self.fail(key, f"must be a table, got {kind_of(value)}")
+        return value
+
+    def keys(self, table: Mapping, allowed: Iterable[str], key: str) -> None:
+        allowed = set(allowed)
+        for k in table:
+            if k not in allowed:
+                prefix = f"{key}." if key else ""
+                known = ", ".join(sorted(allowed))
+                self.fail(f"{prefix}{k}", f"unknown key (known keys: {known})")
+
+    def integer(self, value, key: str, minimum: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(key, f"must be an integer, got {kind_of(value)} {value!r}")
+        if minimum is not None and value < minimum:
+            self.fail(key, f"must be >= {minimum}, got {value}")
+        return value
+
+    def number(self, value, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            self.fail(key, f"must be a number, got {kind_of(value)} {value!r}")
+        if not math.isfinite(value):
+            self.fail(key, f"must be finite, got {value!r}")
+        return float(value)
+
+    def boolean(self, value, key: str) -> bool:
+        if not isinstance(value, bool):
+            self.fail(key, f"must be true or false, got {kind_of(value)} {value!r}")
+        return value
+
+    def string(self, value, key: str, choices=None) -> str:
+        if not isinstance(value, str):
+            self.fail(key, f"must be a string, got {kind_of(value)} {value!r}")
+        if choices is not None and value not in choices:
+            self.fail(
+                key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}"
+            )
+        return value
+
+    def vector(self, value, key: str) -> tuple[float, float, float]:
+        if not isinstance(value, list) or len(value) != 3:
+            self.fail(key, f"must be a list of 3 numbers, got {value!r}")
+        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(value))
+
+
+# --- domains --------------------------------------------------------------------
+
+
+class Domain:
+    """The set of values a setting accepts.  ``validate`` returns the value as the
+    setting's Python type or raises ValueError with a message *without* the key (the
+    caller adds the config key or the flag)."""
+
+    #: a boolean setting becomes a --flag/--no-flag pair on the command line
+    is_flag: bool = False
+
+    def validate(self, value):
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Integer(Domain):
+    minimum: int = 0
+    maximum: int | None = None
+
+    def validate(self, value) -> int:
+        if isinstance(value, str):  # from the command line
+            try:
+                value = int(value.strip(), 10)
+            except ValueError:
+                raise ValueError(f"must be an integer, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"must be an integer, got {kind_of(value)} {value!r}")
+        if value < self.minimum:
+            raise ValueError(f"must be >= {self.minimum}, got {value}")
+        if self.maximum is not None and value > self.maximum:
+            raise ValueError(f"must be <= {self.maximum}, got {value}")
+        return value
+
+    def describe(self) -> str:
+        if self.maximum is None:
+            return f"an integer >= {self.minimum}"
+        return f"an integer in [{self.minimum}, {self.maximum}]"
+
+
+@dataclass(frozen=True)
+class Number(Domain):
+    """A finite number in an interval (each end open or closed, or unbounded)."""
+
+    low: float = -math.inf
+    high: float = math.inf
+    open_low: bool = False
+    open_high: bool = False
+
+    def validate(self, value) -> float:
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                raise ValueError(f"must be a number, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"must be a number, got {kind_of(value)} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"must be finite, got {value!r}")
+        too_low = value <= self.low if self.open_low else value < self.low
+        too_high = value >= self.high if self.open_high else value > self.high
+        if too_low or too_high:
+            raise ValueError(f"must lie in {self.describe_interval()}, got {value:g}")
+        return value
+
+    def describe_interval(self) -> str:
+        if self.high == math.inf:
+            return f"{'>' if self.open_low else '>='} {self.low:g}"
+        left = "(" if self.open_low else "["
+        right = ")" if self.open_high else "]"
+        return f"{left}{self.low:g}, {self.high:g}{right}"
+
+    def describe(self) -> str:
+        return f"a number {self.describe_interval()}"
+
+
+@dataclass(frozen=True)
+class Boolean(Domain):
+    is_flag = True
+
+    def validate(self, value) -> bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"must be true or false, got {kind_of(value)} {value!r}")
+        return value
+
+    def describe(self) -> str:
+        return "true or false"
+
+
+@dataclass(frozen=True)
+class Choice(Domain):
+    choices: tuple[str, ...] = ()
+
+    def validate(self, value) -> str:
+        if not isinstance(value, str):
+            raise ValueError(f"must be a string, got {kind_of(value)} {value!r}")
+        if value not in self.choices:
+            known = ", ".join(map(repr, self.choices))
+            raise ValueError(f"must be one of {known}, got {value!r}")
+        return value
+
+    def describe(self) -> str:
+        return "one of " + ", ".join(self.choices)
+
+
+# --- settings dataclasses -----------------------------------------------------------
+
+
+def setting(domain: Domain, help: str, default=MISSING, flag: str | None = None):
+    """A dataclass field with its domain and help text (``default`` optional: a
+    setting without one is required in configs and on the command line)."""
+    meta = {"domain": domain, "help": help, "flag": flag}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def settings_fields(cls) -> list[dataclasses.Field]:
+    """The declared settings of a settings dataclass, in declaration order."""
+    return [f for f in dataclasses.fields(cls) if "domain" in f.metadata]
+
+
+def _required(f: dataclasses.Field) -> bool:
+    return f.default is MISSING and f.default_factory is MISSING
+
+
+def check(cls, **values):
+    """An instance of settings class ``cls`` from keyword values, each validated by
+    its domain (ValueError names the field): the library constructors' check."""
+    kwargs = {}
+    for f in settings_fields(cls):
+        if f.name in values:
+            try:
+                kwargs[f.name] = f.metadata["domain"].validate(values.pop(f.name))
+            except ValueError as err:
+                raise ValueError(f"{f.name}: {err}") from None
+        elif _required(f):
+            raise ValueError(f"{f.name}: missing ({f.metadata['help']})")
+    if values:
+        raise ValueError(f"unknown setting(s): {', '.join(sorted(values))}")
+    return cls(**kwargs)
+
+
+def parse(cls, table: Mapping, checker: Checker, key: str, prefix: str = ""):
+    """An instance of ``cls`` from the config keys ``prefix + field`` of ``table``.
+
+    Keys of the table that are not settings of ``cls`` are left to the caller (who
+    knows which keys other plugins own).  Errors name ``key.prefix+field``.
+    """
+    kwargs = {}
+    for f in settings_fields(cls):
+        name = prefix + f.name
+        where = f"{key}.{name}" if key else name
+        if name in table:
+            try:
+                kwargs[f.name] = f.metadata["domain"].validate(table[name])
+            except ValueError as err:
+                checker.fail(where, str(err))
+        elif _required(f):
+            checker.fail(where, f"missing ({f.metadata['help']})")
+    try:
+        return cls(**kwargs)
+    except ValueError as err:  # a check across fields (__post_init__)
+        checker.fail(key, str(err))
+
+
+def config_keys(cls, prefix: str = "") -> set[str]:
+    """The config keys that settings class ``cls`` owns."""
+    return {prefix + f.name for f in settings_fields(cls)}
+
+
+def to_table(settings, prefix: str = "") -> dict:
+    """The config keys of a settings instance (the inverse of :func:`parse`)."""
+    return {prefix + f.name: getattr(settings, f.name) for f in settings_fields(settings)}
+
+
+# --- command line -------------------------------------------------------------------
+
+
+def _flag(f: dataclasses.Field, prefix: str) -> str:
+    return f.metadata.get("flag") or "--" + (prefix + f.name).replace("_", "-")
+
+
+def add_arguments(parser, cls, prefix: str = "", defaults: Mapping | None = None):
+    """One ``argparse`` flag per setting of ``cls`` (values checked later, by
+    :func:`from_arguments`, so that the message names the flag and the domain).
+
+    ``defaults`` overrides the dataclass defaults shown and used on the command line.
+    """
+    defaults = dict(defaults or {})
+    for f in settings_fields(cls):
+        domain = f.metadata["domain"]
+        default = defaults.get(f.name, None if _required(f) else f.default)
+        shown = "" if default is None else f" (default: {default})"
+        text = f"{f.metadata['help']}; {domain.describe()}{shown}"
+        dest = (prefix + f.name).replace("-", "_")
+        if domain.is_flag:
+            import argparse
+
+            parser.add_argument(
+                _flag(f, prefix), dest=dest, action=argparse.BooleanOptionalAction,
+                default=None, help=text,
+            )  # fmt: skip
+        else:
+            parser.add_argument(
+                _flag(f, prefix), dest=dest, default=None, help=text,
+                metavar=f.name.upper(),
+            )  # fmt: skip
+
+
+def from_arguments(cls, args, prefix: str = "", defaults: Mapping | None = None):
+    """The settings of ``cls`` from parsed flags; ValueError names the flag."""
+    defaults = dict(defaults or {})
+    kwargs = {}
+    for f in settings_fields(cls):
+        value = getattr(args, (prefix + f.name).replace("-", "_"), None)
+        if value is None:
+            if f.name in defaults:
+                kwargs[f.name] = defaults[f.name]
+                continue
+            if _required(f):
+                raise ValueError(f"{_flag(f, prefix)}: missing ({f.metadata['help']})")
+            continue
+        try:
+            kwargs[f.name] = f.metadata["domain"].validate(value)
+        except ValueError as err:
+            raise ValueError(f"{_flag(f, prefix)}: {err}") from None
+    try:
+        return cls(**kwargs)
+    except ValueError as err:
+        raise ValueError(str(err)) from None
+
+
+def flags(cls, prefix: str = "") -> list[str]:
+    """The command-line flags of settings class ``cls``."""
+    return [_flag(f, prefix) for f in settings_fields(cls)]
