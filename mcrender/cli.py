@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from importlib import resources
 from pathlib import Path
 
 __all__ = ["main"]
@@ -43,6 +42,13 @@ def _integer(low: int, high: int | None = None):
 _positive_int = _integer(1)
 _nonnegative_int = _integer(0)
 _seed = _integer(0, 2**32)
+
+
+def embedded_configs() -> list[str]:
+    """Names of the configs shipped inside the package."""
+    from mcrender import studies
+
+    return studies.embedded_configs()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -103,60 +109,7 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--seed", type=_seed, default=0)
     render.add_argument("--width", type=_positive_int, default=None)
     render.add_argument("--height", type=_positive_int, default=None)
-    render.add_argument(
-        "--direction-sampling", choices=("cosine", "uniform"), default="cosine"
-    )
-    render.add_argument(
-        "--nee",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="next-event estimation (default: on)",
-    )
-    render.add_argument("--mis", choices=("none", "balance", "power"), default="none")
-    render.add_argument(
-        "--light-selection", choices=("power", "uniform", "area"), default="power"
-    )
-    render.add_argument(
-        "--scoring", choices=("collision", "terminal"), default="collision"
-    )
-    render.add_argument(
-        "--termination",
-        choices=("fixed", "roulette", "throughput"),
-        default="throughput",
-    )
-    render.add_argument(
-        "--depth",
-        type=_nonnegative_int,
-        default=None,
-        help="N of fixed-depth truncation",
-    )
-    render.add_argument(
-        "--q",
-        type=float,
-        default=None,
-        help="termination probability of constant roulette",
-    )
-    render.add_argument(
-        "--start-depth",
-        type=_nonnegative_int,
-        default=5,
-        help="deterministic bounces before roulette (default 5)",
-    )
-    render.add_argument("--max-survival", type=float, default=0.95)
-    render.add_argument(
-        "--shadow-threshold",
-        type=float,
-        default=None,
-        metavar="T",
-        help="roulette on NEE shadow rays: trace with probability "
-        "clip(luminance of the unoccluded contribution / T, floor, 1)",
-    )
-    render.add_argument(
-        "--shadow-floor",
-        type=float,
-        default=0.1,
-        help="smallest probability of tracing a shadow ray (default 0.1)",
-    )
+    _plugin_arguments(render)
     render.add_argument(
         "--exposure", type=float, default=0.0, help="preview exposure in stops"
     )
@@ -227,40 +180,74 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _render_shadow(args):
-    from mcrender import termination as t
-
-    if args.shadow_threshold is None:
-        return t.NO_SHADOW_ROULETTE
-    if not args.nee:
-        raise _BadInput("--shadow-threshold needs --nee (it acts on shadow rays)")
-    threshold, floor = args.shadow_threshold, args.shadow_floor
-    if not threshold >= 0.0 or threshold == float("inf"):
-        raise _BadInput(f"--shadow-threshold must be a number >= 0, got {threshold:g}")
-    if not 0.0 < floor <= 1.0:
-        raise _BadInput(f"--shadow-floor must lie in (0, 1], got {floor:g}")
-    return t.shadow_roulette(threshold, floor)
+#: ``mcrender render``'s defaults where they differ from a config's: NEE on, and
+#: throughput-driven roulette from depth 5 (as PBRT and Mitsuba render)
+RENDER_DEFAULTS = {"nee": True, "start_depth": 5}
 
 
-def _render_policy(args):
-    from mcrender import termination as t
+def _plugin_arguments(parser) -> None:
+    """The flags of every registered estimator and termination policy (a setting
+    shared by several plugins is one flag; each is checked by the chosen plugin)."""
+    from mcrender.plugins import ESTIMATORS, TERMINATION
 
-    if args.termination == "fixed":
-        if args.depth is None:
-            raise _BadInput("--termination fixed needs --depth N")
-        return t.FixedDepth(args.depth)
-    if args.termination == "roulette":
-        if args.q is None or not 0.0 < args.q < 1.0:
-            raise _BadInput("--termination roulette needs --q in (0, 1)")
-        return t.RussianRoulette(args.q, args.start_depth)
-    if not 0.0 < args.max_survival < 1.0:
-        raise _BadInput(f"--max-survival must lie in (0, 1), got {args.max_survival:g}")
-    return t.ThroughputRoulette(args.start_depth, args.max_survival)
+    parser.add_argument(
+        "--estimator", default="path", choices=ESTIMATORS.names(),
+        help="estimator plugin (default: path); its settings are the flags below",
+    )  # fmt: skip
+    parser.add_argument(
+        "--termination", default="throughput", choices=TERMINATION.names(),
+        help="termination policy plugin (default: throughput: survival "
+        "min(max throughput, max_survival) after --start-depth bounces); "
+        + "; ".join(f"{name}: {cls.summary}" for name, cls in TERMINATION.items()),
+    )  # fmt: skip
+    seen: set[str] = set()
+    for registry in (ESTIMATORS, TERMINATION):
+        for _, cls in registry.items():
+            cls.add_arguments(parser, seen, RENDER_DEFAULTS)
+
+
+def _render_plugins(args):
+    """(estimator settings, policy settings) from the flags; _BadInput names the flag."""
+    from mcrender.plugins import ESTIMATORS, TERMINATION
+
+    try:
+        estimator = ESTIMATORS.get(args.estimator).from_arguments(args, RENDER_DEFAULTS)
+        policy = TERMINATION.get(args.termination).from_arguments(
+            args, RENDER_DEFAULTS
+        )
+    except ValueError as err:
+        raise _BadInput(str(err)) from None
+    given = {f for f in _plugin_flags(args.estimator, args.termination)}
+    for name in _all_plugin_flags() - given:
+        if getattr(args, name, None) is not None:
+            flag = "--" + name.replace("_", "-")
+            raise _BadInput(
+                f"{flag} does not apply to --estimator {args.estimator} "
+                f"--termination {args.termination}"
+            )
+    return estimator, policy
+
+
+def _plugin_flags(estimator: str, policy: str) -> set[str]:
+    from mcrender.plugins import ESTIMATORS, TERMINATION
+
+    return ESTIMATORS.get(estimator).argument_names() | TERMINATION.get(
+        policy
+    ).argument_names()
+
+
+def _all_plugin_flags() -> set[str]:
+    from mcrender.plugins import ESTIMATORS, TERMINATION
+
+    out: set[str] = set()
+    for registry in (ESTIMATORS, TERMINATION):
+        for _, cls in registry.items():
+            out |= cls.argument_names()
+    return out
 
 
 def _render(args) -> int:
-    from mcrender import __version__, termination
-    from mcrender.estimators import path
+    from mcrender import __version__
     from mcrender.io import exr, images
     from mcrender.render import render
     from mcrender.scenes import mesh
@@ -268,25 +255,17 @@ def _render(args) -> int:
     out = args.output
     if out.suffix.lower() != ".exr":
         raise _BadInput(f"--output must be an .exr file, got {str(out)!r}")
-    if args.mis != "none" and not args.nee:
-        raise _BadInput("--mis needs --nee")
-    policy = _render_policy(args)
+    settings, policy = _render_plugins(args)
     loaded = mesh.load(args.scene)
     cam = loaded.camera
     if cam is None:
         raise _BadInput(f"{args.scene}: the scene has no camera (camera.json)")
     if args.width or args.height:
         cam = cam.with_resolution(args.width or cam.width, args.height or cam.height)
-    if args.nee and not bool(loaded.scene.light_pmf.sum() > 0):
+    if getattr(settings, "nee", False) and not bool(loaded.scene.light_pmf.sum() > 0):
         raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
-    shadow = _render_shadow(args)
-    options = path.PathOptions(
-        direction_sampling=args.direction_sampling, nee=args.nee, mis=args.mis,
-        scoring=args.scoring, light_selection=args.light_selection,
-        shadow_roulette=args.shadow_threshold is not None,
-    )  # fmt: skip
-    estimator = path.build(options)
-    params = path.PathParams(policy, shadow)
+    estimator, params = settings.build(policy.build())
+    label = settings.label
 
     from tqdm import tqdm
 
@@ -314,12 +293,9 @@ def _render(args) -> int:
         "scene": str(args.scene),
         "spp": int(args.spp),
         "seed": int(args.seed),
-        "estimator": options.label,
-        "light_selection": args.light_selection,
-        "termination": termination.describe(policy),
-        "shadow_roulette": None
-        if args.shadow_threshold is None
-        else {"threshold": float(args.shadow_threshold), "floor": args.shadow_floor},
+        "estimator": label,
+        "estimator_settings": settings.to_table(),
+        "termination": policy.describe(),
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
@@ -331,8 +307,8 @@ def _render(args) -> int:
     images.write_png_preview(preview, image.rgb, exposure=args.exposure)
     mean = image.rgb.reshape(-1, 3).mean(axis=0)
     print(
-        f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {options.label}, "
-        f"{termination.describe(policy)}"
+        f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {label}, "
+        f"{policy.describe()}"
     )
     print(
         f"  {image.seconds:.2f} s (+{image.compile_seconds:.1f} s compile), "
@@ -345,68 +321,17 @@ def _render(args) -> int:
     return 0
 
 
-def embedded_configs() -> list[str]:
-    """Names of the configs shipped inside the package."""
-    folder = resources.files("mcrender") / "data" / "configs"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
-
-
-def _load_config(spec: str | None):
-    from mcrender import config
-
-    if spec is None:
-        spec = "quickstart"
-    path = Path(spec)
-    if path.suffix != ".toml" and not path.exists() and spec in embedded_configs():
-        text = resources.files("mcrender") / "data" / "configs" / f"{spec}.toml"
-        return config.loads(text.read_text(encoding="utf-8"), f"<embedded {spec}>")
-    return config.load(path)
-
-
-def _fmt(value, spec: str) -> str:
-    return "-" if value is None else format(value, spec)
-
-
-def _format_table(rows: list[dict]) -> str:
-    header = ("configuration", "mean ± stderr", "exact L", "bias", "p", "verdict",
-              "rays/s.", "variance", "efficiency")  # fmt: skip
-    lines = []
-    for r in rows:
-        verdict = r["verdict"]
-        lines.append((
-            r["label"],
-            f"{r['mean']:.5f} ± {r['stderr']:.5f}",
-            _fmt(r.get("reference"), ".5f"),
-            _fmt(r.get("bias"), "+.5f"),
-            _fmt(r.get("p_value"), ".2g"),
-            verdict,
-            f"{r['rays_per_sample']:.2f}",
-            f"{r['variance']:.4g}",
-            f"{r['efficiency']:.4g}",
-        ))  # fmt: skip
-    widths = [
-        max(len(h), *(len(line[i]) for line in lines)) for i, h in enumerate(header)
-    ]
-    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    out = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
-    out += [fmt.format(*line) for line in lines]
-    return "\n".join(out)
-
-
 def _run(args) -> int:
-    from mcrender import config
-    from mcrender.io import plots, results
-
-    cfg = _load_config(args.config).with_overrides(args.samples, args.seed)
-    out_dir = args.out if args.out is not None else Path("runs") / cfg.name
-
     from tqdm import tqdm
 
-    from mcrender import runner
+    from mcrender import studies
+    from mcrender.io import results
 
-    total = runner.total_samples(cfg)
+    cfg = studies.load(args.config).with_overrides(args.samples, args.seed)
+    study = studies.build(cfg)
+    out_dir = args.out if args.out is not None else Path("runs") / cfg.name
     with tqdm(
-        total=total,
+        total=study.total_samples(cfg),
         unit="sample",
         unit_scale=True,
         disable=args.quiet or None,
@@ -414,78 +339,10 @@ def _run(args) -> int:
         file=sys.stderr,
         leave=False,
     ) as bar:
-        result = runner.run_experiment(cfg, on_samples=bar.update)
-    for row in result.rows:
-        row["alpha_per_row"] = result.metadata["alpha_per_row"]
+        result = study.run(cfg, on_samples=bar.update)
     with results.atomic_directory(out_dir) as tmp:
-        (tmp / "config.toml").write_text(config.to_toml(cfg.raw), encoding="utf-8")
-        results.write_json(tmp / "results.json", {
-            "metadata": result.metadata,
-            "results": result.rows,
-            "per_bounce": result.per_bounce,
-            "theory_curves": result.theory_curves,
-            "fits": result.fits,
-        })  # fmt: skip
-        results.write_csv(tmp / "results.csv", result.rows)
-        for item in result.images:
-            _write_image(tmp / f"{item['name']}.exr", item["image"], item["row"], cfg)
-        title = cfg.description or cfg.name
-        plotted = []
-        if cfg.plot == "mean-ci":
-            plots.mean_ci(result.rows, tmp / "mean_ci.png", title=title)
-            plotted = [tmp / "mean_ci.png"]
-        elif cfg.plot == "variance-vs-q":
-            plotted = plots.variance_vs_q(
-                result.rows, result.theory_curves, tmp / "variance_vs_q", title=title,
-                fits=result.fits,
-            )
-        elif cfg.plot == "per-term":
-            plotted = plots.per_term(
-                result.rows, result.per_bounce, tmp / "per_term", title=title
-            )
-        elif cfg.plot == "bias-vs-depth":
-            plotted = plots.bias_vs_depth(
-                result.rows, tmp / "bias_vs_depth", title=title
-            )
-        elif cfg.plot == "shadow-roulette":
-            plotted = plots.shadow_roulette(
-                result.rows, tmp / "shadow_roulette", title=title
-            )
-        elif cfg.plot == "mcmc-efficiency":
-            plotted = plots.mcmc_efficiency(
-                result.rows, tmp / "mcmc_efficiency", title=title
-            )
-    print(f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name)
-    print(_format_table(result.rows))
-    for entry in result.fits:  # [plot] fit = true: posterior q* per roulette sweep
-        fit = entry.get("fit")
-        where = f"{entry['scene_label']} {entry['variant']}"
-        qs = (fit or {}).get("q_star", {})
-        if fit is None or qs["median"] is None:
-            print(f"fit {where}: " + (f"refused: {entry['refused']}" if fit is None
-                  else "the variance is infinite at every q of the sweep"))
-            continue
-        exact = fit.get("exact_q_star")
-        print(
-            f"fit {where}: posterior q* = {qs['median']:.3g}, 68% "
-            f"[{qs['ci68'][0]:.3g}, {qs['ci68'][1]:.3g}], 95% "
-            f"[{qs['ci95'][0]:.3g}, {qs['ci95'][1]:.3g}]"
-            + ("" if exact is None else f" (closed form {exact:.3g})")
-            + f"; goodness of fit p = {fit['p_value']:.2g}"
-            + (" (at the edge of the sweep: q* is at or beyond it)"
-               if max(qs["at_lower_edge"], qs["at_upper_edge"]) > 0.5 else "")
-        )
-    alpha = result.metadata["alpha"]
-    print(
-        f"\nbias test: t-test of the mean against the exact L, family-wise alpha = "
-        f"{alpha:g} over {len(result.rows)} rows (per row "
-        f"{result.metadata['alpha_per_row']:.3g}); '(!)' marks a variance estimate "
-        "flagged unreliable (heavy tail): its t-test cannot be trusted, the row is "
-        "not testable at this sample count."
-    )
-    written = ["config.toml", "results.json", "results.csv"] + [p.name for p in plotted]
-    if result.images:
-        written.append(f"{len(result.images)} EXR images with PNG previews")
+        written = study.write(result, tmp)
+    print(study.report(result))
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0
 
@@ -493,10 +350,10 @@ def _run(args) -> int:
 def _test(args) -> int:
     from tqdm import tqdm
 
-    from mcrender import runner
-    from mcrender.stats import calibration
+    from mcrender import runner, studies
+    from mcrender.studies import calibration
 
-    cfg = _load_config(args.config)
+    cfg = studies.load(args.config)
     calibration.require_experiment(cfg, "test")  # before any work: exit 2
     cfg = cfg.with_overrides(args.samples, args.seed)
     with tqdm(total=runner.total_samples(cfg), unit="sample", unit_scale=True,
@@ -507,22 +364,22 @@ def _test(args) -> int:
     untestable_rows = 0
     tested = 0
     for row in result.rows:
-        if row.get("reference") is None:
+        if row.reference is None:
             continue
         tested += 1
-        untestable = row["verdict"].startswith("NOT TESTABLE")
-        if row["termination"] == "fixed":
-            ok = not row["verdict"].startswith("BIAS NOT AS PREDICTED")
+        untestable = row.verdict.startswith("NOT TESTABLE")
+        if row.policy.truncation_depth is not None:
+            ok = not row.verdict.startswith("BIAS NOT AS PREDICTED")
         else:
-            ok = not row["reject"] and not untestable
+            ok = not row.reject and not untestable
         failures += not ok and not untestable
         untestable_rows += untestable
         mark = "UNTESTABLE" if untestable else ("PASS" if ok else "FAIL")
         print(
-            f"{mark}  {row['label']:<60} {row['mean']:.6g} ± {row['stderr']:.2g}  "
-            f"exact {row['reference'] + (row['expected_bias'] or 0):.6g}  "
-            f"p = {row['p_value']:.3g}  n = {row['n']}  detectable |bias| >= "
-            f"{row['detectable_bias']:.2g}  {row['verdict']}"
+            f"{mark}  {row.label:<60} {row.mean:.6g} ± {row.stderr:.2g}  "
+            f"exact {row.reference + (row.expected_bias or 0):.6g}  "
+            f"p = {row.p_value:.3g}  n = {row.n}  detectable |bias| >= "
+            f"{row.detectable_bias:.2g}  {row.verdict}"
         )
     alpha = result.metadata["alpha"]
     passed = tested - failures - untestable_rows
@@ -545,10 +402,11 @@ def _test(args) -> int:
 def _calibrate(args) -> int:
     from tqdm import tqdm
 
-    from mcrender.io import plots, results
-    from mcrender.stats import calibration
+    from mcrender import studies
+    from mcrender.io import results
+    from mcrender.studies import calibration
 
-    cfg = _load_config(args.config)
+    cfg = studies.load(args.config)
     calibration.require_experiment(cfg, "calibrate")  # before any work: exit 2
     samples = cfg.samples if args.samples is None else args.samples
     try:
@@ -557,29 +415,21 @@ def _calibrate(args) -> int:
         raise _BadInput(str(err)) from None
     for warning in warnings:
         print(f"mcrender: warning: {warning}", file=sys.stderr)
+    study = calibration.Calibration(
+        calibration.CalibrationSettings(args.replications, args.alpha),
+        samples=samples, seed=args.seed,
+    )  # fmt: skip
     out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
-    total = calibration.total_samples(cfg, args.replications, samples)
+    total = study.total_samples(cfg)
     if total == 0:
         raise _BadInput(f"{cfg.source}: no analytic scene to calibrate on")
     with tqdm(total=total, unit="sample", unit_scale=True,
               disable=args.quiet or None, desc=f"calibrate {cfg.name}",
               file=sys.stderr, leave=False) as bar:  # fmt: skip
-        res = calibration.calibrate(
-            cfg, args.replications, samples, args.alpha, args.seed,
-            on_samples=bar.update,
-        )  # fmt: skip
+        res = study.run(cfg, on_samples=bar.update)
     with results.atomic_directory(out_dir) as tmp:
-        results.write_json(tmp / "results.json", {
-            "metadata": res.metadata, "results": res.rows, "power": res.power,
-            "p_values": res.p_values,
-        })  # fmt: skip
-        results.write_csv(tmp / "results.csv", res.rows, calibration.CSV_COLUMNS)
-        results.write_csv(tmp / "power.csv", res.power, calibration.POWER_COLUMNS)
-        plotted = plots.calibration_p_values(res.rows, res.p_values, tmp / "p_values")
-        if res.power:
-            plotted += plots.power_curves(res.power, tmp / "power")
-    print(calibration.format_report(res))
-    written = ["results.json", "results.csv", "power.csv"] + [p.name for p in plotted]
+        written = study.write(res, tmp)
+    print(study.report(res))
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0
 
@@ -628,48 +478,18 @@ def _compare(args) -> int:
     return 1 if test.reject else 0
 
 
-def _write_image(path: Path, image, row: dict, cfg) -> None:
-    """EXR (RGB, variance, stderr, rays per sample; settings as attributes), a PNG
-    preview, and heat maps of the variance and of the rays spent per pixel."""
-    import numpy as np
-
-    from mcrender import __version__
-    from mcrender.io import exr, images, plots
-
-    attributes = {
-        "mcrender_version": __version__,
-        "spp": int(image.spp),
-        "seed": int(cfg.seed),
-        "estimator": row["label"],
-        "seconds": float(image.seconds),
-        "rays_per_sample": float(image.rays_per_sample),
-    }
-    exr.write_exr(path, image.rgb, variance=image.variance, stderr=image.stderr,
-                  extra={"rays_per_sample": image.rays_map.astype(np.float32),
-                         "luminance.stderr": image.stderr_y.astype(np.float32)},
-                  attributes=attributes)  # fmt: skip
-    images.write_png_preview(path.with_suffix(".png"), image.rgb)
-    from mcrender.types import LUMINANCE
-
-    y_variance = image.variance @ np.asarray(LUMINANCE)
-    plots.heat_map(
-        y_variance,
-        path.with_suffix(".variance.png"),
-        "per-sample variance of the pixel luminance (log scale)",
-        log=True,
-    )
-    plots.heat_map(
-        image.rays_map,
-        path.with_suffix(".rays.png"),
-        "rays per sample in each pixel (where the policy spends rays)",
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
     from mcrender.config import ConfigError
     from mcrender.io.exr import ImageError
+    from mcrender.plugins import PluginError
     from mcrender.scenes import SceneError
+
+    try:
+        parser = _parser()  # loads the plugins' entry points (their flags)
+    except PluginError as err:
+        print(f"mcrender: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    args = parser.parse_args(argv)
 
     try:
         if args.command == "run":
@@ -685,7 +505,7 @@ def main(argv: list[str] | None = None) -> int:
     except _BadInput as err:
         print(f"mcrender: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (ConfigError, SceneError, ImageError) as err:
+    except (ConfigError, SceneError, ImageError, PluginError) as err:
         print(f"mcrender: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

@@ -26,21 +26,21 @@ Layout of a config::
     direction = [0.0, 0.0, 1.0]
 
     [[estimators]]               # one or more; a list value in an entry is a grid axis
-    estimator = "path"
-    direction_sampling = "cosine"   # "cosine" | "uniform"
+    estimator = "path"           # a registered estimator (mcrender.plugins.ESTIMATORS)
+    direction_sampling = "cosine"   # ... and the keys that estimator declares
     nee = false
-    mis = "none"                 # "none" | "balance" | "power" (needs nee)
-    scoring = "collision"        # "collision" | "terminal"
-    termination = "roulette"     # "fixed" | "roulette" | "throughput"
-    q = [0.1, 0.3, 0.5]          # roulette
-    start_depth = 0              # roulette / throughput: deterministic bounces first
-    depth = 4                    # fixed: N
-    max_survival = 0.95          # throughput
+    termination = "roulette"     # a registered policy (mcrender.plugins.TERMINATION)
+    q = [0.1, 0.3, 0.5]          # ... and the keys that policy declares
 
     [plot]
-    kind = "mean-ci"             # "mean-ci", "variance-vs-q", "bias-vs-depth", "none"
-    fit = false                  # variance-vs-q: Bayesian fit of V(q), C(q) and q*
-    fit_cost_tolerance = 0.0     # fit: relative model error of the cost model
+    kind = "mean-ci"             # a registered study (mcrender.studies.STUDIES)
+    fit = false                  # ... and the keys that study declares
+
+The keys of an ``[[estimators]]`` entry are declared by the plugins it names: this
+module knows none of them (``mcrender.schema`` parses and validates each from its
+declaration).  A key that another estimator or policy owns is an error naming it.
+The ``[plot]`` table is kept as data here and validated by its study
+(:func:`mcrender.studies.loads`, which is what the command line calls).
 """
 
 from __future__ import annotations
@@ -50,37 +50,26 @@ import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
+
+from mcrender.estimators.base import EstimatorConfig
+from mcrender.plugins import ESTIMATORS, TERMINATION
+from mcrender.schema import Checker, ConfigError
+from mcrender.termination import PolicyConfig
 
 __all__ = [
     "ConfigError",
     "SceneConfig",
     "QueryConfig",
-    "EstimatorConfig",
+    "EstimatorEntry",
     "ExperimentConfig",
     "load",
     "loads",
+    "from_raw",
     "to_toml",
 ]
 
 SCENE_TYPES = ("furnace", "cap", "mesh")
-TERMINATIONS = ("fixed", "roulette", "throughput")
-PLOT_KINDS = (
-    "mean-ci",
-    "variance-vs-q",
-    "bias-vs-depth",
-    "per-term",
-    "shadow-roulette",
-    "none",
-)
-
-
-class ConfigError(ValueError):
-    """A config problem; ``str()`` is one line naming the file and the key."""
-
-    def __init__(self, source: str, key: str, message: str):
-        self.source, self.key, self.message = source, key, message
-        where = f"{source}: {key}: " if key else f"{source}: "
-        super().__init__(where + message)
 
 
 @dataclass(frozen=True)
@@ -137,89 +126,45 @@ class QueryConfig:
 
 
 @dataclass(frozen=True)
-class EstimatorConfig:
-    estimator: str = "path"
-    direction_sampling: str = "cosine"
-    nee: bool = False
-    mis: str = "none"
-    scoring: str = "collision"
-    termination: str = "roulette"
-    q: float | None = None
-    start_depth: int = 0
-    depth: int | None = None
-    max_survival: float = 0.95
-    light_selection: str = "power"
+class EstimatorEntry:
+    """One estimator configuration of a config: an estimator's settings and a
+    termination policy's settings (both plugins, both typed records)."""
 
-    shadow_roulette: bool = False  # path + NEE: roulette on the shadow ray
-    shadow_threshold: float | None = None  # luminance at which P(trace) = 1
-    shadow_floor: float = 0.1  # smallest P(trace) of a light sample with c > 0
-
-    emitter_weight: float = 0.0  # area: P(vertex j < k drawn on a light)
-    last_emitter_weight: float = 1.0  # area: P(last vertex drawn on a light)
-
-    def options(self):
-        from mcrender.estimators import area, path
-
-        if self.estimator == "area":
-            return area.AreaOptions(light_selection=self.light_selection)
-        return path.PathOptions(
-            direction_sampling=self.direction_sampling,
-            nee=self.nee,
-            scoring=self.scoring,
-            mis=self.mis,
-            light_selection=self.light_selection,
-            shadow_roulette=self.shadow_roulette,
-        )
-
-    def shadow(self):
-        """The traced shadow-ray roulette parameters (inactive unless enabled)."""
-        from mcrender import termination as t
-
-        if not self.shadow_roulette:
-            return t.NO_SHADOW_ROULETTE
-        return t.shadow_roulette(self.shadow_threshold, self.shadow_floor)
+    estimator: EstimatorConfig
+    policy: PolicyConfig
 
     def build(self):
-        """(estimator, traced params) for this configuration."""
-        from mcrender.estimators import area, path, registry
-
-        options = self.options()
-        estimator = registry.build(self.estimator, **vars(options))
-        if self.estimator == "area":
-            params = area.AreaParams.make(
-                self.policy(), self.emitter_weight, self.last_emitter_weight
-            )
-        else:
-            params = path.PathParams(self.policy(), self.shadow())
-        return estimator, params
-
-    def policy(self):
-        from mcrender import termination as t
-
-        if self.termination == "fixed":
-            return t.FixedDepth(self.depth)
-        if self.termination == "roulette":
-            return t.RussianRoulette(self.q, self.start_depth)
-        return t.ThroughputRoulette(self.start_depth, self.max_survival)
-
-    @property
-    def depth_column(self) -> int:
-        """N for fixed depth, the start depth N0 for roulette."""
-        return self.depth if self.termination == "fixed" else self.start_depth
+        """(estimator walk, traced params) for this configuration."""
+        return self.estimator.build(self.policy.build())
 
     @property
     def label(self) -> str:
-        opts = self.options().label
-        if self.estimator == "area":
-            opts += f"(w={self.emitter_weight:g},w_last={self.last_emitter_weight:g})"
-        if self.shadow_roulette:
-            opts += f"(t={self.shadow_threshold:g},floor={self.shadow_floor:g})"
-        if self.termination == "fixed":
-            return f"{opts} N={self.depth}"
-        if self.termination == "roulette":
-            start = f" N0={self.start_depth}" if self.start_depth else ""
-            return f"{opts} q={self.q:g}{start}"
-        return f"{opts} throughput-rr N0={self.start_depth} pmax={self.max_survival:g}"
+        return f"{self.estimator.label} {self.policy.label}"
+
+    @property
+    def variant(self) -> str:
+        """The configuration without its swept number (q or N): a plot series."""
+        return f"{self.estimator.variant} {self.policy.variant}"
+
+    def columns(self) -> dict:
+        """The result columns that describe this configuration (declared by the
+        estimator and the policy)."""
+        return {
+            "termination": self.policy.name,
+            **self.estimator.columns(),
+            **self.policy.columns(),
+        }
+
+    def to_table(self) -> dict:
+        """The ``[[estimators]]`` entry of this one configuration."""
+        from mcrender import schema
+
+        return {
+            "estimator": self.estimator.name,
+            **self.estimator.to_table(),
+            "termination": self.policy.name,
+            **schema.to_table(self.policy),
+        }
 
 
 @dataclass(frozen=True)
@@ -233,10 +178,12 @@ class ExperimentConfig:
     record_depth: int = 8
     alpha: float = 1e-4
     query: QueryConfig = field(default_factory=QueryConfig)
+    #: the study that analyses and plots the rows (``[plot] kind``)
     plot: str = "mean-ci"
-    #: variance-vs-q: fit the roulette model to the measured points (mcrender.mcmc.fit)
-    fit: bool = False
-    fit_cost_tolerance: float = 0.0
+    #: the other keys of ``[plot]``, validated by the study (mcrender.studies.loads)
+    plot_table: dict = field(default_factory=dict, compare=False)
+    #: the study's settings, once validated (None: not yet)
+    study: Any = field(default=None, compare=False)
     source: str = "<config>"
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -257,69 +204,6 @@ class ExperimentConfig:
 # --- validation helpers -------------------------------------------------------
 
 
-class _Checker:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, message: str):
-        raise ConfigError(self.source, key, message)
-
-    def table(self, value, key: str) -> dict:
-        if not isinstance(value, dict):
-            self.fail(key, f"must be a table, got {_kind(value)}")
-        return value
-
-    def keys(self, table: dict, allowed, key: str) -> None:
-        for k in table:
-            if k not in allowed:
-                prefix = f"{key}." if key else ""
-                known = ", ".join(sorted(allowed))
-                self.fail(f"{prefix}{k}", f"unknown key (known keys: {known})")
-
-    def integer(self, value, key: str, minimum: int | None = None) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(key, f"must be an integer, got {_kind(value)} {value!r}")
-        if minimum is not None and value < minimum:
-            self.fail(key, f"must be >= {minimum}, got {value}")
-        return value
-
-    def number(self, value, key: str) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            self.fail(key, f"must be a number, got {_kind(value)} {value!r}")
-        if not math.isfinite(value):
-            self.fail(key, f"must be finite, got {value!r}")
-        return float(value)
-
-    def boolean(self, value, key: str) -> bool:
-        if not isinstance(value, bool):
-            self.fail(key, f"must be true or false, got {_kind(value)} {value!r}")
-        return value
-
-    def string(self, value, key: str, choices=None) -> str:
-        if not isinstance(value, str):
-            self.fail(key, f"must be a string, got {_kind(value)} {value!r}")
-        if choices is not None and value not in choices:
-            self.fail(
-                key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}"
-            )
-        return value
-
-    def vector(self, value, key: str) -> tuple[float, float, float]:
-        if not isinstance(value, list) or len(value) != 3:
-            self.fail(key, f"must be a list of 3 numbers, got {value!r}")
-        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(value))
-
-
-def _kind(value) -> str:
-    return {
-        bool: "a boolean",
-        int: "an integer",
-        float: "a number",
-        str: "a string",
-        list: "a list",
-        dict: "a table",
-    }.get(type(value), type(value).__name__)
-
 
 def _axis(value) -> list:
     """A grid axis: lists expand, scalars are one-point axes."""
@@ -332,7 +216,7 @@ _SCENE_KEYS = {"type", "radius", "albedo", "emission", "area_fraction", "center"
 _MESH_KEYS = {"type", "path", "width", "height", "pixel", "spp"}
 
 
-def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
+def _scenes(c: Checker, raw) -> tuple[SceneConfig, ...]:
     """``[scene]`` (one table) or ``[[scene]]`` (several); albedo lists sweep."""
     if isinstance(raw, list):
         if not raw:
@@ -344,13 +228,13 @@ def _scenes(c: _Checker, raw) -> tuple[SceneConfig, ...]:
     return tuple(_scene_table(c, raw, "scene"))
 
 
-def _scene_table(c: _Checker, raw, key: str) -> list[SceneConfig]:
+def _scene_table(c: Checker, raw, key: str) -> list[SceneConfig]:
     table = c.table(raw, key)
     if "type" not in table:
         c.fail(f"{key}.type", f"missing (one of {', '.join(SCENE_TYPES)})")
     kind = c.string(table["type"], f"{key}.type", SCENE_TYPES)
     if kind == "mesh":
-        return [_mesh_table(c, table, key)]
+        return [mesh_table(c, table, key)]
     c.keys(table, _SCENE_KEYS, key)
     radius = c.number(table.get("radius", 1.0), f"{key}.radius")
     if radius <= 0:
@@ -377,7 +261,7 @@ def _scene_table(c: _Checker, raw, key: str) -> list[SceneConfig]:
     return scenes
 
 
-def _mesh_table(c: _Checker, table: dict, key: str) -> SceneConfig:
+def mesh_table(c: Checker, table: dict, key: str) -> SceneConfig:
     from mcrender.scenes import mesh
 
     c.keys(table, _MESH_KEYS, key)
@@ -408,7 +292,7 @@ def _mesh_table(c: _Checker, table: dict, key: str) -> SceneConfig:
     return SceneConfig(type="mesh", path=spec, pixel=pixel, **size)
 
 
-def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]]:
+def _colour(c: Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]]:
     """A number, an RGB triple written [[r, g, b]], or (sweep) a list of numbers."""
     if isinstance(value, list):
         if not value:
@@ -433,142 +317,65 @@ def _colour(c: _Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]
 
 # --- estimators ---------------------------------------------------------------
 
-_ESTIMATOR_KEYS = {
-    "light_selection",
-    "emitter_weight",
-    "last_emitter_weight",
-    "estimator",
-    "direction_sampling",
-    "nee",
-    "mis",
-    "scoring",
-    "termination",
-    "q",
-    "start_depth",
-    "depth",
-    "max_survival",
-    "shadow_roulette",
-    "shadow_threshold",
-    "shadow_floor",
-}
-_GRID_KEYS = _ESTIMATOR_KEYS - {"estimator"}
+_ENTRY_KEYS = ("estimator", "termination")
 
 
-def _estimators(c: _Checker, raw) -> tuple[EstimatorConfig, ...]:
-    from mcrender.estimators import path, registry
+def _plugin_keys(registry) -> dict[str, set[str]]:
+    return {name: plugin.keys() for name, plugin in registry.items()}
 
+
+def _estimators(c: Checker, raw) -> tuple[EstimatorEntry, ...]:
     if not isinstance(raw, list) or not raw:
         c.fail("estimators", "must be a non-empty list of [[estimators]] tables")
-    out: list[EstimatorConfig] = []
+    estimator_keys = _plugin_keys(ESTIMATORS)
+    policy_keys = _plugin_keys(TERMINATION)
+    known = set(_ENTRY_KEYS).union(*estimator_keys.values(), *policy_keys.values())
+    out: list[EstimatorEntry] = []
     for i, entry in enumerate(raw):
         key = f"estimators[{i}]"
         entry = c.table(entry, key)
-        c.keys(entry, _ESTIMATOR_KEYS, key)
+        c.keys(entry, known, key)
         name = c.string(
-            entry.get("estimator", "path"), f"{key}.estimator", registry.names()
+            entry.get("estimator", "path"), f"{key}.estimator", ESTIMATORS.names()
         )
-        axes = {k: _axis(v) for k, v in entry.items() if k in _GRID_KEYS}
+        axes = {k: _axis(v) for k, v in entry.items() if k != "estimator"}
         for k, values in axes.items():
             if not values:
                 c.fail(f"{key}.{k}", "an empty list gives no configuration")
         names = list(axes)
         for combo in itertools.product(*(axes[k] for k in names)):
             values = dict(zip(names, combo, strict=True))
-            out.append(_estimator(c, key, name, values, path))
+            out.append(_entry(c, key, name, values, estimator_keys, policy_keys))
     return tuple(out)
 
 
-def _estimator(c: _Checker, key: str, name: str, v: dict, path) -> EstimatorConfig:
-    g = f"{key}."
-    termination = c.string(
-        v.get("termination", "roulette"), g + "termination", TERMINATIONS
+def _entry(c: Checker, key, name, values, estimator_keys, policy_keys):
+    """One configuration: the estimator's keys to it, the policy's to the policy."""
+    policy_name = c.string(
+        values.get("termination", "roulette"), f"{key}.termination", TERMINATION.names()
     )
-    cfg = EstimatorConfig(
-        estimator=name,
-        direction_sampling=c.string(
-            v.get("direction_sampling", "cosine"),
-            g + "direction_sampling",
-            path.DIRECTION_SAMPLING,
-        ),
-        nee=c.boolean(v.get("nee", False), g + "nee"),
-        mis=c.string(v.get("mis", "none"), g + "mis", path.MIS),
-        scoring=c.string(v.get("scoring", "collision"), g + "scoring", path.SCORING),
-        light_selection=c.string(
-            v.get("light_selection", "power"),
-            g + "light_selection",
-            ("power", "uniform", "area"),
-        ),
-        termination=termination,
-        start_depth=c.integer(v.get("start_depth", 0), g + "start_depth", 0),
-        max_survival=c.number(v.get("max_survival", 0.95), g + "max_survival"),
+    own, policy_own = estimator_keys[name], policy_keys[policy_name]
+    for k in values:
+        if k in _ENTRY_KEYS or k in own or k in policy_own:
+            continue
+        if any(k in keys for keys in policy_keys.values()):
+            c.fail(
+                f"{key}.{k}",
+                f"does not apply to termination = {policy_name!r} "
+                f"(its keys: {', '.join(sorted(policy_own)) or 'none'})",
+            )
+        c.fail(f"{key}.{k}", f"does not apply to estimator = {name!r}")
+    estimator = ESTIMATORS.get(name).parse(
+        {k: v for k, v in values.items() if k in own}, c, key
     )
-    if name == "area":
-        for k in ("direction_sampling", "nee", "mis", "scoring"):
-            if k in v:
-                c.fail(g + k, "does not apply to the area (per-term) estimator")
-        for k in ("emitter_weight", "last_emitter_weight"):
-            if k in v:
-                w = c.number(v[k], g + k)
-                if not 0.0 <= w <= 1.0:
-                    c.fail(g + k, f"must lie in [0, 1], got {w:g}")
-                cfg = replace(cfg, **{k: w})
-    else:
-        for k in ("emitter_weight", "last_emitter_weight"):
-            if k in v:
-                c.fail(g + k, "applies to estimator = 'area' only")
-        cfg = _shadow(c, g, v, cfg)
-    if cfg.mis != "none" and not cfg.nee:
-        c.fail(g + "mis", "needs nee = true (MIS weights NEE against BSDF sampling)")
-    if termination == "fixed":
-        for k in ("q", "start_depth", "max_survival"):
-            if k in v:
-                c.fail(g + k, "does not apply to termination = 'fixed' (use depth)")
-        if "depth" not in v:
-            c.fail(g + "depth", "missing (fixed-depth truncation needs N)")
-        cfg = replace(cfg, depth=c.integer(v["depth"], g + "depth", 0))
-    elif termination == "roulette":
-        for k in ("depth", "max_survival"):
-            if k in v:
-                c.fail(g + k, "does not apply to termination = 'roulette'")
-        if "q" not in v:
-            c.fail(g + "q", "missing (roulette needs its termination probability)")
-        q = c.number(v["q"], g + "q")
-        if not 0.0 < q < 1.0:
-            c.fail(g + "q", f"must lie in (0, 1), got {q:g}")
-        cfg = replace(cfg, q=q)
-    else:
-        for k in ("depth", "q"):
-            if k in v:
-                c.fail(g + k, "does not apply to termination = 'throughput'")
-        if not 0.0 < cfg.max_survival < 1.0:
-            c.fail(g + "max_survival", f"must lie in (0, 1), got {cfg.max_survival:g}")
-    return cfg
+    policy = _policy(c, key, TERMINATION.get(policy_name), values, policy_own)
+    return EstimatorEntry(estimator, policy)
 
 
-def _shadow(c: _Checker, g: str, v: dict, cfg: EstimatorConfig) -> EstimatorConfig:
-    """Shadow-ray roulette keys of a path estimator (needs nee = true)."""
-    on = c.boolean(v.get("shadow_roulette", False), g + "shadow_roulette")
-    if not on:
-        for k in ("shadow_threshold", "shadow_floor"):
-            if k in v:
-                c.fail(g + k, "needs shadow_roulette = true")
-        return cfg
-    if not cfg.nee:
-        c.fail(g + "shadow_roulette", "needs nee = true (it acts on the shadow ray)")
-    if "shadow_threshold" not in v:
-        c.fail(g + "shadow_threshold", "missing (shadow roulette needs a threshold)")
-    threshold = c.number(v["shadow_threshold"], g + "shadow_threshold")
-    if not threshold >= 0.0:
-        c.fail(g + "shadow_threshold", f"must be >= 0, got {threshold:g}")
-    floor = c.number(v.get("shadow_floor", 0.1), g + "shadow_floor")
-    if not 0.0 < floor <= 1.0:
-        c.fail(
-            g + "shadow_floor",
-            f"must lie in (0, 1] (a zero floor never tests some lights), got {floor:g}",
-        )
-    return replace(
-        cfg, shadow_roulette=True, shadow_threshold=threshold, shadow_floor=floor
-    )
+def _policy(c: Checker, key, cls, values, own):
+    from mcrender import schema
+
+    return schema.parse(cls, {k: v for k, v in values.items() if k in own}, c, key)
 
 
 # --- whole config -------------------------------------------------------------
@@ -587,17 +394,34 @@ _TOP_KEYS = {
 }
 
 
-def loads(text: str, source: str = "<config>") -> ExperimentConfig:
-    """Parse and validate a config from TOML text."""
-    c = _Checker(source)
+def parse_toml(text: str, source: str) -> dict:
+    """The TOML table of a config (ConfigError on invalid TOML)."""
     try:
-        raw = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(source, "", f"invalid TOML: {err}") from None
-    if raw.get("kind") == "mcmc-study":  # its own schema: mcrender.mcmc.study
-        from mcrender.mcmc import study
 
-        return study.parse(raw, source)
+
+def read_text(path: str | Path) -> str:
+    """A config file's text (ConfigError names the file if it cannot be read)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(str(path), "", f"cannot read: {err}") from None
+
+
+def loads(text: str, source: str = "<config>") -> ExperimentConfig:
+    """Parse and validate an experiment config from TOML text (the ``[plot]``
+    table's study keys are left to :func:`mcrender.studies.loads`)."""
+    return from_raw(parse_toml(text, source), source)
+
+
+def from_raw(raw: dict, source: str = "<config>") -> ExperimentConfig:
+    """Validate a parsed experiment config."""
+    c = Checker(source)
     c.keys(raw, _TOP_KEYS, "")
     if "scene" not in raw:
         c.fail("scene", "missing ([scene] table with a type)")
@@ -627,26 +451,10 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
             origin=c.vector(table.get("origin", list(query.origin)), "query.origin"),
             direction=direction,
         )
-    plot = "mean-ci"
-    fit, fit_tolerance = False, 0.0
+    plot, plot_table = "mean-ci", {}
     if "plot" in raw:
-        table = c.table(raw["plot"], "plot")
-        c.keys(table, {"kind", "fit", "fit_cost_tolerance"}, "plot")
-        plot = c.string(table.get("kind", "mean-ci"), "plot.kind", PLOT_KINDS)
-        fit = c.boolean(table.get("fit", False), "plot.fit")
-        if fit and plot != "variance-vs-q":
-            c.fail("plot.fit", f"applies to kind = 'variance-vs-q', not {plot!r}")
-        if "fit_cost_tolerance" in table:
-            if not fit:
-                c.fail("plot.fit_cost_tolerance", "needs fit = true")
-            fit_tolerance = c.number(
-                table["fit_cost_tolerance"], "plot.fit_cost_tolerance"
-            )
-            if not 0.0 <= fit_tolerance < 1.0:
-                c.fail(
-                    "plot.fit_cost_tolerance",
-                    f"must lie in [0, 1), got {fit_tolerance:g}",
-                )
+        plot_table = dict(c.table(raw["plot"], "plot"))
+        plot = c.string(plot_table.pop("kind", "mean-ci"), "plot.kind")
     scenes = _scenes(c, raw["scene"])
     for s in scenes:
         if s.is_mesh:
@@ -665,23 +473,15 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
         estimators=_estimators(c, raw["estimators"]),
         query=query,
         plot=plot,
-        fit=fit,
-        fit_cost_tolerance=fit_tolerance,
+        plot_table=plot_table,
         source=source,
         raw=raw,
     )
 
 
 def load(path: str | Path) -> ExperimentConfig:
-    """Read and validate a config file (ConfigError names the file on any problem)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(str(path), "", f"cannot read: {err}") from None
-    return loads(text, str(path))
+    """Read and validate an experiment config file (ConfigError names the file)."""
+    return loads(read_text(path), str(path))
 
 
 def to_toml(raw: dict) -> str:

@@ -21,22 +21,25 @@ import math
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
 import jax
 import numpy as np
 
 import mcrender
-from mcrender.config import ConfigError, ExperimentConfig
-from mcrender.estimators import area as area_estimator
+from mcrender.config import ConfigError, EstimatorEntry, ExperimentConfig
+from mcrender.render import render
+from mcrender.rows import Row, Terms
 from mcrender.scenes import SceneError, analytic
+from mcrender.scenes import camera as camera_lib
 from mcrender.stats import harness, moments, tests
 from mcrender.types import Ray
 
 __all__ = [
     "ExperimentResult",
     "run_experiment",
+    "total_samples",
     "query_ray",
     "theory_columns",
     "run_metadata",
@@ -58,23 +61,13 @@ TAIL_COST = 0.5
 @dataclass
 class ExperimentResult:
     config: ExperimentConfig
-    rows: list[dict]
-    per_bounce: list[dict]
+    rows: list[Row]
+    per_bounce: list[Terms]
     metadata: dict
-    #: closed-form curves against q, per scene and roulette variant (analytic scenes)
-    theory_curves: list[dict] = field(default_factory=list)
     #: rendered images of triangle scenes: {"name", "image", "row"}
     images: list[dict] = field(default_factory=list)
-    #: Bayesian fits of the roulette model per sweep ([plot] fit = true)
-    fits: list[dict] = field(default_factory=list)
-
-
-#: q grid of the theory curves: fine near both ends, where the behaviour changes.
-THEORY_Q = np.unique(np.concatenate([
-    np.geomspace(1e-3, 0.1, 60),
-    np.linspace(0.1, 0.9, 161),
-    1.0 - np.geomspace(1e-3, 0.1, 60),
-]))  # fmt: skip
+    #: what the config's study adds (theory curves, fits...), JSON-ready data
+    analysis: dict = field(default_factory=dict)
 
 
 def _luminance(rgb) -> float:
@@ -91,10 +84,6 @@ def query_ray(cfg: ExperimentConfig) -> Ray:
 
 def total_samples(cfg: ExperimentConfig) -> int:
     """Samples the experiment takes (a pixel of an image counts as a query)."""
-    if getattr(cfg, "kind", None) == "mcmc-study":
-        from mcrender.mcmc import study
-
-        return study.total_samples(cfg)
     total = 0
     for scene_cfg in cfg.scenes:
         queries = 1
@@ -113,19 +102,23 @@ def total_samples(cfg: ExperimentConfig) -> int:
 
 
 def run_experiment(
-    cfg: ExperimentConfig, on_samples: Callable[[int], None] | None = None
+    cfg: ExperimentConfig,
+    on_samples: Callable[[int], None] | None = None,
+    independent_streams: bool = False,
 ) -> ExperimentResult:
-    """Run every (scene, estimator configuration) of ``cfg``; no file is written."""
-    if getattr(cfg, "kind", None) == "mcmc-study":
-        from mcrender.mcmc import study
+    """Run every (scene, estimator configuration) of ``cfg``; no file is written.
 
-        return study.run(cfg, on_samples)
+    By default every configuration of a scene reads the same stream (seed), so
+    comparisons between them are less noisy; ``independent_streams`` gives
+    configuration i the seed ``seed + i`` instead (a fit whose likelihood takes the
+    points as independent needs it).
+    """
     started = time.perf_counter()
     ray = query_ray(cfg)
     n_rows = len(cfg.scenes) * len(cfg.estimators)
     alpha_row = float(tests.sidak(cfg.alpha, n_rows))
-    rows: list[dict] = []
-    per_bounce: list[dict] = []
+    rows: list[Row] = []
+    per_bounce: list[Terms] = []
     images: list[dict] = []
     for scene_cfg in cfg.scenes:
         if scene_cfg.is_mesh and scene_cfg.pixel is None:
@@ -146,8 +139,6 @@ def run_experiment(
                     "scene.pixel",
                     f"{scene_cfg.pixel} is outside the {cam.width}x{cam.height} image",
                 )
-            from mcrender.scenes import camera as camera_lib
-
             pixel_ray = camera_lib.ray(
                 cam, row_i * cam.width + col_i, np.array([0.5, 0.5], np.float32)
             )
@@ -162,11 +153,9 @@ def run_experiment(
             in_cap = analytic.first_point_in_cap(scene, ray)
             reference = _luminance(analytic.radiance(scene, in_cap))
             ref_terms = analytic.terms(scene, cfg.record_depth, in_cap)
-        for i, est_cfg in enumerate(cfg.estimators):
-            estimator, params = est_cfg.build()
-            # the fit's likelihood takes the points as independent: with fit = true
-            # each configuration has its own stream (else they share random numbers)
-            seed = (cfg.seed + i) % 2**32 if cfg.fit else cfg.seed
+        for i, entry in enumerate(cfg.estimators):
+            estimator, params = entry.build()
+            seed = (cfg.seed + i) % 2**32 if independent_streams else cfg.seed
             result = harness.run(
                 estimator,
                 scene,
@@ -186,7 +175,7 @@ def run_experiment(
                 cfg,
                 scene_cfg,
                 scene,
-                est_cfg,
+                entry,
                 result,
                 reference,
                 ref_terms,
@@ -201,15 +190,9 @@ def run_experiment(
         "max": TAIL_SAMPLES, "batch": TAIL_BATCH, "cost": TAIL_COST,
         "addresses": "samples [n, n + tail_samples) of each row's query and seed",
     }  # fmt: skip
-    curves = _theory_curves(cfg, ray) if cfg.plot == "variance-vs-q" else []
-    fits = []
-    if cfg.fit:
-        from mcrender.mcmc import fit
-
-        fits = fit.fit_rows(
-            rows, per_bounce, curves, cfg.seed, cfg.fit_cost_tolerance
-        )
-    return ExperimentResult(cfg, rows, per_bounce, metadata, curves, images, fits)
+    for row in rows:
+        row.alpha_per_row = alpha_row
+    return ExperimentResult(cfg, rows, per_bounce, metadata, images)
 
 
 def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
@@ -229,16 +212,14 @@ def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
 
 def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
     """One image per estimator configuration on a triangle scene (no closed form)."""
-    from mcrender.render import render
-
     try:
         loaded = scene_cfg.load()
     except SceneError as err:
         raise ConfigError(cfg.source, "scene.path", str(err)) from None
     cam = _camera(cfg, scene_cfg, loaded)
     spp = scene_cfg.spp or cfg.samples
-    for est_cfg in cfg.estimators:
-        estimator, params = est_cfg.build()
+    for entry in cfg.estimators:
+        estimator, params = entry.build()
         image = render(
             estimator,
             loaded.scene,
@@ -254,82 +235,45 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
         y_var = np.asarray(moments.variance(y))
         variance = float(np.mean(y_var))
         seconds = image.seconds / (spp * cam.width * cam.height)
-        name = f"{len(images):02d}-{_slug(est_cfg.label)}"
-        row = {
-            "scene": "mesh", "albedo": None, "area_fraction": None,
-            **_estimator_columns(est_cfg),
-            "n": spp,
-            "mean": float(np.mean(y_mean)),
-            "stderr": float(np.sqrt(np.sum(y_var / spp)) / y_var.size),
-            "variance": variance,
-            "rays_per_sample": image.rays_per_sample,
-            "path_length": image.path_length,
-            "seconds_per_sample": seconds,
-            "efficiency": float(tests.efficiency(variance, seconds)),
-            "efficiency_rays": float(tests.efficiency(variance, image.rays_per_sample)),
-            "verdict": "image (no closed form)",
-            "exact": False, "reject": False, "reliable": True,
-            "label": f"{scene_cfg.label} {est_cfg.label}",
-            "scene_label": scene_cfg.label,
-            "variant": _variant(est_cfg),
-            "image": f"{name}.exr",
-            "light_selection": est_cfg.light_selection,
-        }  # fmt: skip
+        name = f"{len(images):02d}-{_slug(entry.label)}"
+        row = Row(
+            scene="mesh", albedo=None, area_fraction=None,
+            scene_label=scene_cfg.label, entry=entry,
+            label=f"{scene_cfg.label} {entry.label}", variant=entry.variant,
+            n=spp,
+            mean=float(np.mean(y_mean)),
+            stderr=float(np.sqrt(np.sum(y_var / spp)) / y_var.size),
+            variance=variance,
+            rays_per_sample=image.rays_per_sample,
+            path_length=image.path_length,
+            seconds_per_sample=seconds,
+            efficiency=float(tests.efficiency(variance, seconds)),
+            efficiency_rays=float(tests.efficiency(variance, image.rays_per_sample)),
+            verdict="image (no closed form)",
+            image=f"{name}.exr",
+        )  # fmt: skip
         rows.append(row)
         images.append({"name": name, "image": image, "row": row})
         # whole-image statistics of each term: pixel means and variances averaged
         pb = moments.Moments(*(np.asarray(f)[:, :, Y] for f in image.result.per_bounce))
         pixels = pb.count.shape[0]
-        per_bounce.append({
-            "label": row["label"],
-            "k": list(range(cfg.record_depth)),
-            "mean": np.mean(pb.mean, axis=0).tolist(),
-            "stderr": (np.sqrt(np.sum(moments.variance(pb) / pb.count, axis=0))
-                       / pixels).tolist(),
-            "variance": np.mean(moments.variance(pb), axis=0).tolist(),
-            "reference": None,
-            "last_row_is_tail": True,
-            "cost": [_term_cost(est_cfg, k) for k in range(cfg.record_depth)],
-            "variant": _variant(est_cfg),
-            "scene_label": scene_cfg.label + " (whole image)",
-        })  # fmt: skip
+        per_bounce.append(Terms(
+            label=row.label,
+            k=list(range(cfg.record_depth)),
+            mean=np.mean(pb.mean, axis=0).tolist(),
+            stderr=(np.sqrt(np.sum(moments.variance(pb) / pb.count, axis=0))
+                    / pixels).tolist(),
+            variance=np.mean(moments.variance(pb), axis=0).tolist(),
+            reference=None,
+            cost=[entry.estimator.term_cost(k) for k in range(cfg.record_depth)],
+            variant=entry.variant,
+            scene_label=scene_cfg.label + " (whole image)",
+        ))  # fmt: skip
 
 
 def _slug(text: str) -> str:
     keep = [ch if ch.isalnum() or ch in "=.-" else "-" for ch in text]
     return "-".join(filter(None, "".join(keep).split("-")))
-
-
-def _theory_curves(cfg: ExperimentConfig, ray) -> list[dict]:
-    """Variance, cost and efficiency against q from the closed forms, on a fine grid."""
-    curves = []
-    for scene_cfg in cfg.scenes:
-        if scene_cfg.is_mesh:
-            continue  # no closed form
-        scene = scene_cfg.build()
-        in_cap = analytic.first_point_in_cap(scene, ray)
-        seen = set()
-        for est_cfg in cfg.estimators:
-            variant = _variant(est_cfg)
-            if est_cfg.termination != "roulette" or variant in seen:
-                continue
-            seen.add(variant)
-            points = [
-                theory_columns(scene, replace(est_cfg, q=float(q)), in_cap)
-                for q in THEORY_Q
-            ]
-            if points[0]["variance_theory"] is None:
-                continue
-            curves.append({
-                "scene": scene_cfg.label,
-                "variant": variant,
-                "q": THEORY_Q.tolist(),
-                "variance": [p["variance_theory"] for p in points],
-                "rays": [p["rays_theory"] for p in points],
-                "efficiency_rays": [p["efficiency_rays_theory"] for p in points],
-                "finite": [p["finite_variance_theory"] for p in points],
-            })  # fmt: skip
-    return curves
 
 
 def _select(m: moments.Moments, index) -> moments.Moments:
@@ -395,8 +339,8 @@ def _tail_samples(estimator, scene, query, params, result, seed) -> np.ndarray |
 
 
 def _row(
-    cfg, scene_cfg, scene, est_cfg, result, reference, ref_terms, in_cap, alpha,
-    tail=None,
+    cfg, scene_cfg, scene, entry: EstimatorEntry, result, reference, ref_terms, in_cap,
+    alpha, tail=None,
 ):  # fmt: skip
     est = _select(result.estimate, (0, Y))
     known = reference is not None
@@ -410,87 +354,85 @@ def _row(
     lattice = None if tail is None else bool(tests.tail_index(tail).discrete)
     expected_bias = 0.0 if known else None
     expected = test
-    if known and est_cfg.termination == "fixed":
-        expected_bias = _luminance(
-            analytic.truncation_bias(scene, est_cfg.depth, in_cap)
-        )
+    truncation = entry.policy.truncation_depth
+    if known and truncation is not None:
+        expected_bias = _luminance(analytic.truncation_bias(scene, truncation, in_cap))
         expected = tests.mean_test(est, reference + expected_bias, alpha=alpha)
-    row = {
-        "scene": scene_cfg.type,
-        "albedo": scene_cfg.albedo[0]
+    row = Row(
+        scene=scene_cfg.type,
+        albedo=scene_cfg.albedo[0]
         if len(scene_cfg.albedo) == 1
         else "/".join(f"{a:g}" for a in scene_cfg.albedo),
-        "area_fraction": scene_cfg.area_fraction,
-        **_estimator_columns(est_cfg),
-        "n": result.n,
-        "mean": float(est.mean),
-        "stderr": float(moments.stderr(est)),
-        "ci_low": float(test.ci_low),
-        "ci_high": float(test.ci_high),
-        "variance": variance,
-        "variance_stderr": float(moments.variance_stderr(est)),
-        "reference": reference,
-        "bias": float(est.mean) - reference if known else None,
-        "expected_bias": expected_bias,
-        "detectable_bias": _detectable_bias(est, alpha),
-        "p_value": float(test.p_value) if known else None,
-        "reject": bool(test.reject) if known else False,
-        "p_value_expected": float(expected.p_value) if known else None,
-        "verdict": _verdict(est_cfg, test, expected, diag)
+        area_fraction=scene_cfg.area_fraction,
+        scene_label=scene_cfg.label,
+        entry=entry,
+        label=f"{scene_cfg.label} {entry.label}",
+        variant=entry.variant,
+        n=result.n,
+        mean=float(est.mean),
+        stderr=float(moments.stderr(est)),
+        ci_low=float(test.ci_low),
+        ci_high=float(test.ci_high),
+        variance=variance,
+        variance_stderr=float(moments.variance_stderr(est)),
+        reference=reference,
+        bias=float(est.mean) - reference if known else None,
+        expected_bias=expected_bias,
+        detectable_bias=_detectable_bias(est, alpha),
+        p_value=float(test.p_value) if known else None,
+        reject=bool(test.reject) if known else False,
+        p_value_expected=float(expected.p_value) if known else None,
+        verdict=_verdict(entry, test, expected, diag)
         if known
         else "no closed form" + ("" if diag.reliable else " (!)"),
-        "exact": bool(test.exact),
-        "rays_per_sample": rays,
-        "rays_stderr": float(moments.stderr(result.rays)[0]),
-        "path_length": float(result.path_length.mean[0]),
-        "seconds_per_sample": seconds,
-        "efficiency": float(tests.efficiency(variance, seconds)),
-        "efficiency_rays": float(tests.efficiency(variance, rays)),
-        "kurtosis": _float(moments.excess_kurtosis(est)),
-        "max_share": _float(moments.max_share(est)),
-        "tail_index": _index(diag.tail_index),
-        "tail_index_stderr": _index(diag.tail_index_stderr),
-        "tail_discrete": lattice,
-        "tail_samples": 0 if tail is None else int(np.size(tail)),
-        "reliable": bool(diag.reliable),
-        "diagnostics": "; ".join(diag.reasons),
-        "label": f"{scene_cfg.label} {est_cfg.label}",
-        "scene_label": scene_cfg.label,
-        "variant": _variant(est_cfg),
-    }
-    row.update(theory_columns(scene, est_cfg, in_cap))
-    if row.get("finite_variance_theory") is False:
-        row["reliable"] = False
-        row["diagnostics"] = "; ".join(
+        exact=bool(test.exact),
+        rays_per_sample=rays,
+        rays_stderr=float(moments.stderr(result.rays)[0]),
+        path_length=float(result.path_length.mean[0]),
+        seconds_per_sample=seconds,
+        efficiency=float(tests.efficiency(variance, seconds)),
+        efficiency_rays=float(tests.efficiency(variance, rays)),
+        kurtosis=_float(moments.excess_kurtosis(est)),
+        max_share=_float(moments.max_share(est)),
+        tail_index=_index(diag.tail_index),
+        tail_index_stderr=_index(diag.tail_index_stderr),
+        tail_discrete=lattice,
+        tail_samples=0 if tail is None else int(np.size(tail)),
+        reliable=bool(diag.reliable),
+        diagnostics="; ".join(diag.reasons),
+        **theory_columns(scene, entry, in_cap),
+    )
+    if row.finite_variance_theory is False:
+        row.reliable = False
+        row.diagnostics = "; ".join(
             filter(
                 None,
-                ["the closed form says the variance is infinite", row["diagnostics"]],
+                ["the closed form says the variance is infinite", row.diagnostics],
             )
         )
-        if est_cfg.termination != "fixed":
-            row["verdict"] = "NOT TESTABLE at this budget (!)"
+        if truncation is None:
+            row.verdict = "NOT TESTABLE at this budget (!)"
     pb = _select(result.per_bounce, (0, slice(None), Y))
-    bounce = {
-        "label": row["label"],
-        "k": list(range(cfg.record_depth)),
-        "mean": np.asarray(pb.mean, float).tolist(),
-        "stderr": np.asarray(moments.stderr(pb), float).tolist(),
-        "variance": np.asarray(moments.variance(pb), float).tolist(),
-        "reference": None
+    bounce = Terms(
+        label=row.label,
+        k=list(range(cfg.record_depth)),
+        mean=np.asarray(pb.mean, float).tolist(),
+        stderr=np.asarray(moments.stderr(pb), float).tolist(),
+        variance=np.asarray(moments.variance(pb), float).tolist(),
+        reference=None
         if ref_terms is None
-        else _bounce_reference(scene, est_cfg, cfg.record_depth, in_cap),
-        "cost": [_term_cost(est_cfg, k) for k in range(cfg.record_depth)],
-        "variant": _variant(est_cfg),
-        "scene_label": scene_cfg.label,
-        "last_row_is_tail": True,
-    }
+        else _bounce_reference(scene, entry, cfg.record_depth, in_cap),
+        cost=[entry.estimator.term_cost(k) for k in range(cfg.record_depth)],
+        variant=entry.variant,
+        scene_label=scene_cfg.label,
+    )
     return row, bounce
 
 
-def _bounce_reference(scene, est_cfg, rows: int, in_cap: bool) -> list[float]:
+def _bounce_reference(scene, entry, rows: int, in_cap: bool) -> list[float]:
     """Closed form of each per-depth row: L_k, zero beyond a truncation depth N, and
     the last row Σ_{k >= rows-1} L_k up to N (luminance)."""
-    last = est_cfg.depth if est_cfg.termination == "fixed" else None
+    last = entry.policy.truncation_depth
     out = []
     for k in range(rows - 1):
         out.append(
@@ -509,78 +451,16 @@ def _bounce_reference(scene, est_cfg, rows: int, in_cap: bool) -> list[float]:
     return out
 
 
-def _term_cost(est_cfg, k: int) -> float:
-    """Rays an estimator traces to obtain term L_k (per-k efficiency of the study).
-
-    Area estimator: the query ray and k visibility rays.  Path estimator: the walk up
-    to vertex k (1 + k rays), with NEE the k-th term comes from the shadow ray at
-    vertex k - 1 (1 + (k - 1) + k rays)."""
-    if est_cfg.estimator == "area":
-        return float(area_estimator.term_cost(k))
-    if est_cfg.nee and k > 0:
-        return float(2 * k)
-    return float(1 + k)
+THEORY_COLUMNS = ("variance_theory", "rays_theory", "path_length_theory",
+                  "finite_variance_theory", "efficiency_rays_theory")  # fmt: skip
 
 
-def _estimator_columns(est_cfg) -> dict:
-    """The columns that describe an estimator configuration (analytic and images)."""
-    return {
-        "estimator": est_cfg.options().label,
-        "direction_sampling": est_cfg.direction_sampling,
-        "nee": est_cfg.nee,
-        "mis": est_cfg.mis,
-        "scoring": est_cfg.scoring,
-        "termination": est_cfg.termination,
-        "q": est_cfg.q if est_cfg.termination == "roulette" else None,
-        "depth": est_cfg.depth_column,
-        "max_survival": est_cfg.max_survival
-        if est_cfg.termination == "throughput"
-        else None,
-        "shadow_threshold": est_cfg.shadow_threshold,
-        "shadow_floor": est_cfg.shadow_floor if est_cfg.shadow_roulette else None,
-    }
-
-
-def _variant(est_cfg) -> str:
-    """The estimator configuration without its swept number (q or N): a plot series."""
-    label = est_cfg.options().label
-    if est_cfg.estimator == "area":
-        label += (
-            f"(w={est_cfg.emitter_weight:g},w_last={est_cfg.last_emitter_weight:g})"
-        )
-    if est_cfg.termination == "fixed":
-        return f"{label} fixed depth"
-    if est_cfg.termination == "roulette":
-        return f"{label} roulette N0={est_cfg.start_depth}"
-    return f"{label} throughput-rr N0={est_cfg.start_depth}"
-
-
-def theory_columns(scene, est_cfg, in_cap) -> dict:
-    """Closed-form variance and cost, where the sphere theory applies (else None)."""
-    keys = ("variance_theory", "rays_theory", "path_length_theory",
-            "finite_variance_theory", "efficiency_rays_theory")  # fmt: skip
-    empty = dict.fromkeys(keys)
-    if (
-        est_cfg.estimator != "path"
-        or est_cfg.mis != "none"
-        or est_cfg.shadow_roulette
-        or not isinstance(scene, analytic.SphereScene)
-    ):
-        return empty
-    if est_cfg.termination == "throughput" and est_cfg.direction_sampling != "cosine":
-        return empty
-    rho = float(np.dot(harness.LUMINANCE, np.asarray(scene.albedo, np.float64)))
-    survival = analytic.survival_sequence(
-        est_cfg.termination, rho, q=est_cfg.q or 0.0, start_depth=est_cfg.start_depth,
-        depth=est_cfg.depth, max_survival=est_cfg.max_survival,
-    )  # fmt: skip
-    try:
-        th = analytic.estimator_moments(
-            scene, survival, est_cfg.direction_sampling, est_cfg.nee, est_cfg.scoring,
-            in_cap,
-        )  # fmt: skip
-    except ValueError:
-        return empty
+def theory_columns(scene, entry: EstimatorEntry, in_cap) -> dict:
+    """Closed-form variance and cost, where the estimator has a closed form for the
+    policy on this scene (its ``moments`` hook), else None."""
+    th = entry.estimator.moments(scene, entry.policy, in_cap)
+    if th is None:
+        return dict.fromkeys(THEORY_COLUMNS)
     variance = th.variance if th.finite_variance else math.inf
     return {
         "variance_theory": variance,
@@ -591,10 +471,10 @@ def theory_columns(scene, est_cfg, in_cap) -> dict:
     }
 
 
-def _verdict(est_cfg, test, expected, diag) -> str:
+def _verdict(entry, test, expected, diag) -> str:
     """One phrase: what the bias test says, read against what theory predicts."""
     exact = " (zero variance)" if test.exact else ""
-    if est_cfg.termination == "fixed":
+    if entry.policy.truncation_depth is not None:
         if expected.reject:
             return "BIAS NOT AS PREDICTED" + exact
         seen = "biased as predicted" if test.reject else "bias too small to see"

@@ -28,6 +28,7 @@ from dataclasses import MISSING, dataclass
 
 __all__ = [
     "ConfigError",
+    "SettingError",
     "Checker",
     "Domain",
     "Integer",
@@ -55,6 +56,14 @@ class ConfigError(ValueError):
         self.source, self.key, self.message = source, key, message
         where = f"{source}: {key}: " if key else f"{source}: "
         super().__init__(where + message)
+
+
+class SettingError(ValueError):
+    """A check across settings that failed, naming the setting to blame."""
+
+    def __init__(self, setting: str, message: str):
+        self.setting, self.message = setting, message
+        super().__init__(f"{setting}: {message}")
 
 
 def kind_of(value) -> str:
@@ -270,13 +279,14 @@ def check(cls, **values):
     return cls(**kwargs)
 
 
-def parse(cls, table: Mapping, checker: Checker, key: str, prefix: str = ""):
+def parse(cls, table: Mapping, checker: Checker, key: str, prefix: str = "", **extra):
     """An instance of ``cls`` from the config keys ``prefix + field`` of ``table``.
 
     Keys of the table that are not settings of ``cls`` are left to the caller (who
     knows which keys other plugins own).  Errors name ``key.prefix+field``.
+    ``extra`` are further constructor arguments (fields that are not settings).
     """
-    kwargs = {}
+    kwargs = dict(extra)
     for f in settings_fields(cls):
         name = prefix + f.name
         where = f"{key}.{name}" if key else name
@@ -289,7 +299,10 @@ def parse(cls, table: Mapping, checker: Checker, key: str, prefix: str = ""):
             checker.fail(where, f"missing ({f.metadata['help']})")
     try:
         return cls(**kwargs)
-    except ValueError as err:  # a check across fields (__post_init__)
+    except SettingError as err:  # a check across fields (__post_init__)
+        checker.fail(f"{key}.{prefix}{err.setting}" if key else err.setting,
+                     err.message)  # fmt: skip
+    except ValueError as err:
         checker.fail(key, str(err))
 
 
@@ -310,14 +323,23 @@ def _flag(f: dataclasses.Field, prefix: str) -> str:
     return f.metadata.get("flag") or "--" + (prefix + f.name).replace("_", "-")
 
 
-def add_arguments(parser, cls, prefix: str = "", defaults: Mapping | None = None):
+def add_arguments(
+    parser, cls, prefix: str = "", defaults: Mapping | None = None,
+    seen: set[str] | None = None,
+):  # fmt: skip
     """One ``argparse`` flag per setting of ``cls`` (values checked later, by
     :func:`from_arguments`, so that the message names the flag and the domain).
 
-    ``defaults`` overrides the dataclass defaults shown and used on the command line.
+    ``defaults`` overrides the dataclass defaults shown and used on the command line;
+    a destination already in ``seen`` (a setting another plugin declared too) is not
+    added again, and each added one is put in it.
     """
     defaults = dict(defaults or {})
+    seen = set() if seen is None else seen
     for f in settings_fields(cls):
+        if (prefix + f.name) in seen:
+            continue
+        seen.add(prefix + f.name)
         domain = f.metadata["domain"]
         default = defaults.get(f.name, None if _required(f) else f.default)
         shown = "" if default is None else f" (default: {default})"
@@ -356,10 +378,11 @@ def from_arguments(cls, args, prefix: str = "", defaults: Mapping | None = None)
             raise ValueError(f"{_flag(f, prefix)}: {err}") from None
     try:
         return cls(**kwargs)
-    except ValueError as err:
-        raise ValueError(str(err)) from None
+    except SettingError as err:
+        flag = "--" + (prefix + err.setting).replace("_", "-")
+        raise ValueError(f"{flag}: {err.message}") from None
 
 
-def flags(cls, prefix: str = "") -> list[str]:
-    """The command-line flags of settings class ``cls``."""
-    return [_flag(f, prefix) for f in settings_fields(cls)]
+def argument_names(cls, prefix: str = "") -> set[str]:
+    """The ``argparse`` destinations of settings class ``cls``."""
+    return {(prefix + f.name).replace("-", "_") for f in settings_fields(cls)}

@@ -44,13 +44,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mcrender import termination
+from mcrender import schema, termination
+from mcrender.estimators.base import EstimatorConfig
 from mcrender.geometry import dot
 from mcrender.sampling import streams
 from mcrender.scenes import base
 from mcrender.types import Estimator, Hit, Ray, StepOutput
 
-__all__ = ["AreaOptions", "AreaParams", "build", "term_cost", "term_dimension"]
+__all__ = [
+    "AreaOptions", "AreaParams", "AreaConfig", "build", "term_cost", "term_dimension"
+]
 
 LIGHT_SELECTION = ("power", "uniform", "area")
 
@@ -209,7 +212,7 @@ def term_from_uniforms(options, scene, params, vertex_uniforms, x0: Hit, k):
     """L̂_k of :func:`_term` with vertex j's uniforms ``vertex_uniforms(j)``.
 
     ``vertex_uniforms(j) -> (u[4], u_light[4])`` for j = 1 … k (j may be traced):
-    the estimate as a function of its primary samples (``mcrender.mcmc.pss``).
+    the estimate as a function of its primary samples (``mcrender.estimators.chains.pss``).
     """
 
     def body(j, carry):
@@ -281,3 +284,56 @@ def build(options: AreaOptions = AreaOptions()) -> Estimator:
         init=_init,
         step=functools.partial(_step, options),
     )
+
+
+# --- host side: the settings of configs --------------------------------------------
+
+WEIGHT = schema.Number(0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class AreaConfig(EstimatorConfig):
+    """The per-term sum's settings (``estimator = "area"``): light selection and the
+    two weights of the vertex mixtures."""
+
+    name = "area"
+    summary = "per-term sum in the area formulation (each L_k on its own, dim 2k)"
+    COLUMNS = ("estimator", "light_selection", "emitter_weight",
+               "last_emitter_weight")  # fmt: skip
+
+    light_selection: str = schema.setting(
+        schema.Choice(LIGHT_SELECTION), "how a light vertex picks its light",
+        default="power",
+    )  # fmt: skip
+    emitter_weight: float = schema.setting(
+        WEIGHT, "P(vertex j < k drawn on a light), else uniform by area", default=0.0
+    )
+    last_emitter_weight: float = schema.setting(
+        WEIGHT, "P(the last vertex drawn on a light), else uniform by area",
+        default=1.0,
+    )  # fmt: skip
+
+    def options(self) -> AreaOptions:
+        return AreaOptions(light_selection=self.light_selection)
+
+    def build(self, policy: termination.Termination):
+        params = AreaParams.make(policy, self.emitter_weight, self.last_emitter_weight)
+        return build(self.options()), params
+
+    @property
+    def label(self) -> str:
+        return (
+            f"{self.options().label}"
+            f"(w={self.emitter_weight:g},w_last={self.last_emitter_weight:g})"
+        )
+
+    def columns(self) -> dict:
+        return {
+            "estimator": self.options().label,
+            "light_selection": self.light_selection,
+            "emitter_weight": self.emitter_weight,
+            "last_emitter_weight": self.last_emitter_weight,
+        }
+
+    def term_cost(self, k: int) -> float:
+        return float(term_cost(k))

@@ -35,19 +35,22 @@ References:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
-from mcrender import termination
+from mcrender import schema, termination
+from mcrender.estimators.base import EstimatorConfig
 from mcrender.geometry import dot, to_world
 from mcrender.sampling import streams, warps
 from mcrender.scenes import base
-from mcrender.types import Estimator, Ray, StepOutput
+from mcrender.types import Estimator, Ray, StepOutput, luminance
 
-__all__ = ["PathOptions", "PathParams", "PathState", "build"]
+__all__ = ["PathOptions", "PathParams", "PathState", "PathConfig", "build"]
 
 DIRECTION_SAMPLING = ("cosine", "uniform")
 SCORING = ("collision", "terminal")
@@ -296,3 +299,205 @@ def build(options: PathOptions = PathOptions()) -> Estimator:
         init=_init,
         step=functools.partial(_step, options),
     )
+
+
+# --- host side: the settings of configs and the CLI --------------------------------
+
+
+@dataclass(frozen=True)
+class PathConfig(EstimatorConfig):
+    """The path estimator's settings, as configs (``estimator = "path"``, the
+    default) and ``mcrender render`` take them.  Shadow-ray roulette is a
+    termination policy of the shadow ray (:mod:`mcrender.termination.shadow`), set
+    with ``shadow_roulette = true`` and its keys ``shadow_threshold`` and
+    ``shadow_floor``."""
+
+    name = "path"
+    summary = "path tracing: one random walk, directional sampling, optional NEE/MIS"
+    COLUMNS = ("estimator", "direction_sampling", "nee", "mis", "scoring",
+               "light_selection", "shadow_threshold", "shadow_floor")  # fmt: skip
+
+    direction_sampling: str = schema.setting(
+        schema.Choice(DIRECTION_SAMPLING), "direction sampling at each vertex",
+        default="cosine",
+    )  # fmt: skip
+    nee: bool = schema.setting(
+        schema.Boolean(), "next-event estimation (one shadow ray for all the lights)",
+        default=False,
+    )  # fmt: skip
+    mis: str = schema.setting(
+        schema.Choice(MIS), "MIS of NEE against BSDF sampling (needs nee)",
+        default="none",
+    )  # fmt: skip
+    scoring: str = schema.setting(
+        schema.Choice(SCORING), "score every vertex, or only where the walk ends",
+        default="collision",
+    )  # fmt: skip
+    light_selection: str = schema.setting(
+        schema.Choice(LIGHT_SELECTION), "how NEE picks a light", default="power"
+    )
+    shadow_roulette: bool = schema.setting(
+        schema.Boolean(), "roulette on NEE shadow rays (needs nee)", default=False
+    )
+    #: the shadow-ray policy's settings (keys ``shadow_*``) when shadow_roulette
+    shadow: termination.ShadowRouletteConfig | None = None
+
+    def __post_init__(self):
+        if self.mis != "none" and not self.nee:
+            raise schema.SettingError(
+                "mis", "needs nee = true (MIS weights NEE against BSDF sampling)"
+            )
+        if self.shadow_roulette and not self.nee:
+            raise schema.SettingError(
+                "shadow_roulette", "needs nee = true (it acts on the shadow ray)"
+            )
+        if self.shadow_roulette and self.shadow is None:
+            raise schema.SettingError(
+                "shadow_threshold", "missing (shadow roulette needs a threshold)"
+            )
+
+    SHADOW_PREFIX: ClassVar[str] = "shadow_"
+
+    @classmethod
+    def keys(cls) -> set[str]:
+        return schema.config_keys(cls) | termination.ShadowRouletteConfig.keys(
+            cls.SHADOW_PREFIX
+        )
+
+    @classmethod
+    def parse(cls, table, checker, key):
+        shadow_keys = termination.ShadowRouletteConfig.keys(cls.SHADOW_PREFIX)
+        own = {k: v for k, v in table.items() if k not in shadow_keys}
+        where = f"{key}.shadow_roulette"
+        on = checker.boolean(own.get("shadow_roulette", False), where)
+        shadow = None
+        if on:
+            if own.get("nee") is not True:
+                checker.fail(where, "needs nee = true (it acts on the shadow ray)")
+            shadow = schema.parse(
+                termination.ShadowRouletteConfig, table, checker, key,
+                cls.SHADOW_PREFIX,
+            )  # fmt: skip
+        else:
+            for k in sorted(shadow_keys & set(table)):
+                checker.fail(f"{key}.{k}", "needs shadow_roulette = true")
+        return schema.parse(cls, own, checker, key, shadow=shadow)
+
+    # shadow roulette on the command line: on when --shadow-threshold is given
+    @classmethod
+    def add_arguments(cls, parser, seen, defaults=None) -> None:
+        seen.add("shadow_roulette")
+        schema.add_arguments(parser, cls, defaults=defaults, seen=seen)
+        schema.add_arguments(
+            parser, termination.ShadowRouletteConfig, cls.SHADOW_PREFIX, seen=seen
+        )
+
+    @classmethod
+    def from_arguments(cls, args, defaults=None):
+        names = {f.name for f in schema.settings_fields(cls)}
+        own = {k: v for k, v in (defaults or {}).items() if k in names}
+        on = getattr(args, "shadow_threshold", None) is not None
+        shadow = None
+        if on:
+            shadow = schema.from_arguments(
+                termination.ShadowRouletteConfig, args, cls.SHADOW_PREFIX
+            )
+        elif getattr(args, "shadow_floor", None) is not None:
+            raise ValueError("--shadow-floor needs --shadow-threshold")
+        settings = schema.from_arguments(
+            cls, _Flags(args, shadow_roulette=False), defaults=own
+        )
+        if on and not settings.nee:
+            raise ValueError("--shadow-threshold needs --nee (it acts on shadow rays)")
+        return dataclasses.replace(settings, shadow_roulette=on, shadow=shadow)
+
+    @classmethod
+    def argument_names(cls) -> set[str]:
+        return (schema.argument_names(cls) - {"shadow_roulette"}) | (
+            schema.argument_names(termination.ShadowRouletteConfig, cls.SHADOW_PREFIX)
+        )
+
+    def to_table(self) -> dict:
+        table = schema.to_table(self)
+        if self.shadow is not None:
+            table.update(schema.to_table(self.shadow, self.SHADOW_PREFIX))
+        return table
+
+    def options(self) -> PathOptions:
+        return PathOptions(
+            direction_sampling=self.direction_sampling,
+            nee=self.nee,
+            scoring=self.scoring,
+            mis=self.mis,
+            light_selection=self.light_selection,
+            shadow_roulette=self.shadow_roulette,
+        )
+
+    def build(self, policy: termination.Termination):
+        shadow = (
+            self.shadow.build() if self.shadow is not None
+            else termination.NO_SHADOW_ROULETTE
+        )  # fmt: skip
+        return build(self.options()), PathParams(policy, shadow)
+
+    @property
+    def label(self) -> str:
+        label = self.options().label
+        return label if self.shadow is None else label + self.shadow.label
+
+    @property
+    def variant(self) -> str:
+        return self.options().label
+
+    def columns(self) -> dict:
+        shadow = {} if self.shadow is None else self.shadow.columns()
+        return {
+            "estimator": self.options().label,
+            "direction_sampling": self.direction_sampling,
+            "nee": self.nee,
+            "mis": self.mis,
+            "scoring": self.scoring,
+            "light_selection": self.light_selection,
+            "shadow_threshold": shadow.get("shadow_threshold"),
+            "shadow_floor": shadow.get("shadow_floor"),
+        }
+
+    def term_cost(self, k: int) -> float:
+        """The walk up to vertex k (1 + k rays); with NEE the k-th term comes from
+        the shadow ray at vertex k - 1 (1 + (k - 1) + k rays)."""
+        return float(2 * k) if self.nee and k > 0 else float(1 + k)
+
+    def moments(self, scene, policy, in_cap):
+        """The sphere scenes' closed forms (:func:`analytic.estimator_moments`):
+        without MIS or shadow roulette, for policies with a survival sequence."""
+        from mcrender.scenes import analytic
+
+        if (
+            self.mis != "none"
+            or self.shadow_roulette
+            or not isinstance(scene, analytic.SphereScene)
+        ):
+            return None
+        rho = float(luminance(np.asarray(scene.albedo, np.float64)))
+        survival = policy.survival(rho, self.direction_sampling == "cosine")
+        if survival is None:
+            return None
+        try:
+            return analytic.estimator_moments(
+                scene, survival, self.direction_sampling, self.nee, self.scoring,
+                in_cap,
+            )  # fmt: skip
+        except ValueError:
+            return None
+
+
+class _Flags:
+    """Parsed flags with some values replaced (argparse namespaces are shared)."""
+
+    def __init__(self, args, **values):
+        self._args, self._values = args, values
+
+    def __getattr__(self, name):
+        if name in self._values:
+            return self._values[name]
+        return getattr(self._args, name)

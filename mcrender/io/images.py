@@ -114,3 +114,41 @@ def write_png_preview(path: str | os.PathLike, rgb: Any, exposure: float = 0.0) 
     }
     with atomic_file(path) as stream:
         matplotlib.image.imsave(stream, pixels, format="png", metadata=metadata)
+
+
+def write_render(path, image, label: str, seed: int) -> None:
+    """A rendered image's files: the EXR (RGB, variance, stderr, rays per sample,
+    luminance stderr; settings as attributes), a PNG preview, and heat maps of the
+    per-pixel variance and of the rays spent per pixel."""
+    from pathlib import Path
+
+    from mcrender import __version__
+    from mcrender.io import exr, plots
+    from mcrender.types import LUMINANCE
+
+    path = Path(path)
+    attributes = {
+        "mcrender_version": __version__,
+        "spp": int(image.spp),
+        "seed": int(seed),
+        "estimator": label,
+        "seconds": float(image.seconds),
+        "rays_per_sample": float(image.rays_per_sample),
+    }
+    exr.write_exr(path, image.rgb, variance=image.variance, stderr=image.stderr,
+                  extra={"rays_per_sample": image.rays_map.astype(np.float32),
+                         "luminance.stderr": image.stderr_y.astype(np.float32)},
+                  attributes=attributes)  # fmt: skip
+    write_png_preview(path.with_suffix(".png"), image.rgb)
+    y_variance = image.variance @ np.asarray(LUMINANCE)
+    plots.heat_map(
+        y_variance,
+        path.with_suffix(".variance.png"),
+        "per-sample variance of the pixel luminance (log scale)",
+        log=True,
+    )
+    plots.heat_map(
+        image.rays_map,
+        path.with_suffix(".rays.png"),
+        "rays per sample in each pixel (where the policy spends rays)",
+    )

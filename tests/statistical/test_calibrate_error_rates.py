@@ -31,6 +31,9 @@ from scipy import stats as st
 from mcrender import config
 from mcrender.scenes import analytic
 from mcrender.stats import calibration as C
+from mcrender.estimators import PathConfig
+from mcrender.studies import calibration as CS
+from mcrender.termination import FixedDepthConfig
 from mcrender.stats import harness, tests
 from mcrender.types import Ray
 
@@ -60,7 +63,7 @@ depth = 6
 @pytest.fixture(scope="module")
 def calibrated(seed_for):
     cfg = config.loads(CONFIG.format(seed=seed_for("calibrate")), "<test>")
-    res = C.calibrate(cfg, replications=R, alpha=ALPHA, tail_samples=50_000)
+    res = CS.calibrate(cfg, replications=R, alpha=ALPHA, tail_samples=50_000)
     return {r["estimator"].split()[-1]: r for r in res.rows}, res.power
 
 
@@ -108,8 +111,8 @@ def test_paired_test_sees_what_welch_cannot(seed) -> None:
     lum = np.asarray(harness.LUMINANCE)
     values = []
     for depth in (6, 7):
-        est_cfg = config.EstimatorConfig(termination="fixed", depth=depth)
-        estimator, params = est_cfg.build()
+        entry = config.EstimatorEntry(PathConfig(), FixedDepthConfig(depth))
+        estimator, params = entry.build()
         x, _ = harness.samples(estimator, scene, ray, params, 4000, seed=seed,
                                record_depth=1)  # fmt: skip
         values.append(np.asarray(x, np.float64)[0] @ lum)

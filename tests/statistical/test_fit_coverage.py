@@ -30,7 +30,7 @@ from scipy.optimize import minimize_scalar
 
 from mcrender import termination
 from mcrender.estimators import path
-from mcrender.mcmc import fit
+from mcrender.stats import fit
 from mcrender.scenes import analytic
 from mcrender.stats import harness, moments, tests
 from mcrender.types import Ray

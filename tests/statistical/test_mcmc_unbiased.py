@@ -37,7 +37,8 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from mcrender.mcmc import diagnostics, ensemble, estimate, metropolis, pss
+from mcrender.estimators.chains import metropolis, pss
+from mcrender.stats.chains import diagnostics, ensemble, estimate
 from mcrender.scenes import analytic
 from mcrender.scenes.camera import Camera
 from mcrender.stats import tests as stats_tests

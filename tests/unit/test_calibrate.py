@@ -9,6 +9,7 @@ from scipy import stats as st
 from mcrender import cli
 from mcrender.io import results
 from mcrender.stats import calibration as C
+from mcrender.studies import calibration as CS
 from mcrender.stats import moments as mo
 
 
@@ -105,7 +106,7 @@ def test_calibrate_cli_writes_files(tmp_path, capsys) -> None:
     assert rows["biased"]["expected_bias"] < 0
     assert [p["n"] for p in data["power"]] == [6 * 2**j for j in range(7)]
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
-    assert header[: len(C.CSV_COLUMNS)] == list(C.CSV_COLUMNS)
+    assert header[: len(CS.CSV_COLUMNS)] == list(CS.CSV_COLUMNS)
 
 
 @pytest.mark.parametrize(

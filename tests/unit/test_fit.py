@@ -8,7 +8,7 @@ import pytest
 
 from mcrender import config
 from mcrender.config import ConfigError
-from mcrender.mcmc import fit
+from mcrender.stats import fit
 from mcrender.scenes import analytic
 
 Q = np.array([0.03, 0.1, 0.2, 0.35, 0.5, 0.7, 0.9])

@@ -27,7 +27,9 @@ from mcrender import config
 from mcrender import termination as T
 from mcrender.estimators import area, core
 from mcrender.estimators import camera as camera_est
-from mcrender.mcmc import diagnostics, ensemble, estimate, metropolis, pss, study
+from mcrender.estimators.chains import metropolis, pss
+from mcrender.stats.chains import diagnostics, ensemble, estimate
+from mcrender.studies import mcmc as study
 from mcrender.sampling import streams
 from mcrender.scenes import analytic, mesh
 from mcrender.scenes.camera import Camera
@@ -382,6 +384,6 @@ def test_calibrate_and_test_refuse_a_study_config(command, tmp_path, capsys):
         "study.toml"
     ]
     # an experiment config is not refused by the guard
-    from mcrender.stats import calibration
+    from mcrender.studies import calibration
 
     calibration.require_experiment(config.load(CONFIGS / "calibration.toml"), command)

@@ -7,8 +7,8 @@ estimators of the bounce-k image L_k:
   per pixel, independent;
 * ``path``: the path tracer (FixedDepth(k), its term k), ``spp`` samples per pixel;
 * ``mcmc``: primary-sample-space Metropolis over the image
-  (:mod:`mcrender.mcmc.metropolis`), I_j = P b E_π[1{pixel = j} f / f_Y] with b from
-  independent area samples (:mod:`mcrender.mcmc.estimate`);
+  (:mod:`mcrender.estimators.chains.metropolis`), I_j = P b E_π[1{pixel = j} f / f_Y] with b from
+  independent area samples (:mod:`mcrender.stats.chains.estimate`);
 * ``ensemble`` (optional): the same estimate with emcee's ensemble sampler.
 
 Figures of merit, comparable across the three.  With N evaluations of the integrand
@@ -73,12 +73,19 @@ import scipy.stats
 
 import mcrender
 from mcrender import config as config_lib
+from mcrender import runner
 from mcrender import termination
 from mcrender.estimators import area, path
-from mcrender.mcmc import diagnostics, ensemble, estimate, metropolis, pss
+from mcrender.estimators.chains import metropolis, pss
+from mcrender.stats.chains import diagnostics, ensemble, estimate
 from mcrender.scenes import SceneError
 from mcrender.stats import moments
 from mcrender.stats import tests as stats_tests
+from mcrender.io import plots, results
+from mcrender.io.plots import plt
+from mcrender.render import render
+from mcrender.schema import Checker, ConfigError
+from mcrender.studies.base import Study, format_table
 
 __all__ = ["KIND", "StudyConfig", "parse", "total_samples", "run", "METHODS"]
 
@@ -144,7 +151,7 @@ class StudyConfig:
 
 def parse(raw: dict, source: str) -> StudyConfig:
     """Validate a parsed TOML table as a study config (ConfigError names the key)."""
-    c = config_lib._Checker(source)
+    c = Checker(source)
     c.keys(raw, _TOP, "")
     name = c.string(raw.get("name", Path(source).stem), "name")
     description = c.string(raw.get("description", ""), "description")
@@ -157,7 +164,7 @@ def parse(raw: dict, source: str) -> StudyConfig:
     if scene_t.get("type") != "mesh":
         c.fail("scene.type", f"must be 'mesh' (a triangle scene), got "
                              f"{scene_t.get('type')!r}")  # fmt: skip
-    scene = config_lib._mesh_table(c, scene_t, "scene")
+    scene = config_lib.mesh_table(c, scene_t, "scene")
     if scene.pixel is not None or scene.spp is not None:
         c.fail("scene.pixel" if scene.pixel else "scene.spp",
                "not used by the study (whole image; spp goes in [study])")  # fmt: skip
@@ -225,7 +232,7 @@ def loads(text: str, source: str = "<config>") -> StudyConfig:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise config_lib.ConfigError(source, "", f"invalid TOML: {err}") from None
+        raise ConfigError(source, "", f"invalid TOML: {err}") from None
     return parse(raw, source)
 
 
@@ -233,10 +240,10 @@ def _load(cfg: StudyConfig):
     try:
         loaded = cfg.scene.load()
     except SceneError as err:
-        raise config_lib.ConfigError(cfg.source, "scene.path", str(err)) from None
+        raise ConfigError(cfg.source, "scene.path", str(err)) from None
     cam = loaded.camera
     if cam is None:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             cfg.source, "scene.path", f"{loaded.source}: the scene has no camera"
         )
     if cfg.scene.width or cfg.scene.height:
@@ -259,8 +266,6 @@ def total_samples(cfg: StudyConfig) -> int:
 
 
 def _independent(cfg, method, loaded, cam, k, on_samples) -> dict:
-    from mcrender.render import render
-
     if method == "area":
         est = area.build(area.AreaOptions())
         params = area.AreaParams.make(termination.FixedDepth(k), 0.0, 1.0)
@@ -394,8 +399,6 @@ def _mcmc(cfg, loaded, cam, k, on_samples) -> list[dict]:
 
 def run(cfg: StudyConfig, on_samples=None):
     """Run the study; returns a :class:`mcrender.runner.ExperimentResult`."""
-    from mcrender import runner
-
     started = time.perf_counter()
     loaded, cam = _load(cfg)
     rows: list[dict] = []
@@ -481,3 +484,95 @@ def _columns(row, k, cfg, cam, ref_pixels, ref_se) -> dict:
         note = f"; {row['note']}" if row.get("note") else ""
         out["verdict"] = f"{row['tail_flag']}{note}"
     return out
+
+
+# --- the study plugin -------------------------------------------------------------
+
+
+class MCMCStudy(Study):
+    """``kind = "mcmc-study"``: a schema of its own (see the module docstring)."""
+
+    name = KIND
+    summary = "Markov chains (PSSMLT, emcee) against independent estimators, per k"
+    own_schema = True
+
+    @classmethod
+    def parse(cls, raw: dict, source: str) -> StudyConfig:
+        return parse(raw, source)
+
+    def total_samples(self, cfg) -> int:
+        return total_samples(cfg)
+
+    def run(self, cfg, on_samples=None):
+        return run(cfg, on_samples)
+
+    def write(self, result, folder: Path) -> list[str]:
+        cfg = result.config
+        (folder / "config.toml").write_text(
+            config_lib.to_toml(cfg.raw), encoding="utf-8"
+        )
+        results.write_json(folder / "results.json", {
+            "metadata": result.metadata, "results": result.rows,
+        })  # fmt: skip
+        columns = [k for k in dict.fromkeys(k for r in result.rows for k in r)
+                   if k not in ("pixel_mean", "pixel_stderr")]  # fmt: skip
+        results.write_csv(folder / "results.csv", result.rows, columns)
+        plotted = mcmc_efficiency(
+            result.rows, folder / "mcmc_efficiency", cfg.description or cfg.name
+        )
+        return ["config.toml", "results.json", "results.csv"] + [
+            p.name for p in plotted
+        ]
+
+    def report(self, result) -> str:
+        from types import SimpleNamespace
+
+        cfg = result.config
+        rows = [SimpleNamespace(**{"reference": None, "bias": None, "p_value": None,
+                                   **r}) for r in result.rows]  # fmt: skip
+        head = f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name
+        return head + "\n" + format_table(rows)
+
+
+def mcmc_efficiency(rows: list[dict], stem: str | Path, title: str = "") -> list[Path]:
+    """Per k: independent area sampling, path tracing and Metropolis (mcmc.study).
+
+    Left: variance per sample of the bounce-k image (image-averaged; for a chain,
+    per effective sample, every evaluation charged).  Middle: efficiency
+    1/(variance × rays).  Right: efficiency 1/(variance × seconds).  Hollow points:
+    the tail diagnostics distrust the variance (heavy tail).  A method whose chains
+    were too short for their autocorrelation time has no point (a hollow marker on
+    the axis: refused).
+    """
+    stem = Path(stem)
+    fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.2), layout="constrained")
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, method in enumerate(methods):
+        mine = sorted((r for r in rows if r["method"] == method), key=lambda r: r["k"])
+        k = np.asarray([r["k"] for r in mine], float) + 0.04 * (i - len(methods) / 2)
+        label = mine[0]["label"].rsplit(" k=", 1)[0]
+        for ax, key in zip(axes, ("variance", "efficiency_rays", "efficiency"),
+                           strict=True):  # fmt: skip
+            y = np.asarray([np.nan if r.get(key) is None else r[key] for r in mine])
+            ax.plot(k, y, "-", color=colours[i % len(colours)], label=label)
+            trusted = np.asarray([bool(r.get("reliable", True)) for r in mine])
+            for keep, face in ((trusted, None), (~trusted, "none")):
+                ax.plot(k[keep], y[keep], "o", color=colours[i % len(colours)],
+                        mfc=face)  # fmt: skip
+            refused = np.isnan(y)
+            if refused.any():
+                ax.plot(k[refused], np.zeros(refused.sum()), "o", mfc="none",
+                        color=colours[i % len(colours)], clip_on=False,
+                        transform=ax.get_xaxis_transform())  # fmt: skip
+    names = ("variance per (effective) sample", "efficiency 1/(variance × rays)",
+             "efficiency 1/(variance × seconds)")  # fmt: skip
+    for ax, name in zip(axes, names, strict=True):
+        ax.set_yscale("log")
+        ax.set_xlabel("path length k")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3, which="both")
+        ax.set_xticks(sorted({r["k"] for r in rows}))
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title or "Markov chain against independent estimators, per k")
+    return plots.save(fig, stem)

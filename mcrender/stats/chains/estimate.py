@@ -1,6 +1,6 @@
 """L_k from a Markov chain: the normalization b times the chain's histogram.
 
-With π(u) = f_Y(u) / b on the primary sample space (:mod:`mcrender.mcmc.pss`),
+With π(u) = f_Y(u) / b on the primary sample space (:mod:`mcrender.estimators.chains.pss`),
 
     I_j = P · b · E_π[h_j(u)],     h_j(u) = 1{pixel(u) = j} f(u) / f_Y(u)   (RGB),
 
@@ -12,9 +12,9 @@ for pixel j of P (P = 1 for one query: L_k = b · E_π[f / f_Y]).  Two estimates
   (seed, q, i)), with its standard error s_b;
 * m_j = E_π[h_j], the mean over all chains and steps, with the autocorrelation-
   corrected error s_m = sqrt(σ_j² τ_j / N)
-  (:func:`mcrender.mcmc.diagnostics.chain_mean`); for the coupled walkers of an
+  (:func:`mcrender.stats.chains.diagnostics.chain_mean`); for the coupled walkers of an
   ensemble, s_m² = Var(h̄) τ̄ / T of the walker-averaged series h̄_t
-  (:func:`mcrender.mcmc.diagnostics.ensemble_mean`, ``combine(coupled=True)``).
+  (:func:`mcrender.stats.chains.diagnostics.ensemble_mean`, ``combine(coupled=True)``).
 
 They are independent (disjoint stream addresses), so by the delta method
 
@@ -42,7 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender.estimators import area
-from mcrender.mcmc import diagnostics, metropolis, pss
+from mcrender.estimators.chains import metropolis, pss
+from mcrender.stats.chains import diagnostics
 from mcrender.sampling import streams
 from mcrender.stats import moments as mom
 from mcrender.stats import tests as stats_tests
@@ -186,9 +187,9 @@ def combine(
         tol: chains shorter than tol·τ get no error bar.
         coupled: the chains are the walkers of one ensemble (not independent):
             s_m from the walker-averaged series
-            (:func:`mcrender.mcmc.diagnostics.ensemble_mean`), and ``tau`` is the
+            (:func:`mcrender.stats.chains.diagnostics.ensemble_mean`), and ``tau`` is the
             effective time per walker-step.  False: independent chains
-            (:func:`mcrender.mcmc.diagnostics.chain_mean`).
+            (:func:`mcrender.stats.chains.diagnostics.chain_mean`).
     """
     mean_of = diagnostics.ensemble_mean if coupled else diagnostics.chain_mean
     ratio = np.asarray(ratio, np.float64)

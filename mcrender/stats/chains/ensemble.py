@@ -1,7 +1,7 @@
 """emcee's affine-invariant ensemble sampler on the primary-sample-space target.
 
-A cross-check of :mod:`mcrender.mcmc.metropolis`: the same density π(u) ∝ f_Y(u) on
-[0, 1)^d (:mod:`mcrender.mcmc.pss`), sampled by :class:`emcee.EnsembleSampler` with
+A cross-check of :mod:`mcrender.estimators.chains.metropolis`: the same density π(u) ∝ f_Y(u) on
+[0, 1)^d (:mod:`mcrender.estimators.chains.pss`), sampled by :class:`emcee.EnsembleSampler` with
 its default stretch move (Goodman & Weare 2010).  The log-probability is vectorized
 over walkers (``vectorize=True``): one call of a jit-compiled JAX function maps the
 float64 [walkers, d] positions emcee proposes to float64 log f_Y, which is -inf
@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mcrender.mcmc import diagnostics, pss
+from mcrender.estimators.chains import pss
+from mcrender.stats.chains import diagnostics
 from mcrender.sampling import streams
 
 __all__ = [
@@ -202,16 +203,16 @@ def estimate(space: pss.PrimarySampleSpace, scene, result: EnsembleResult, b,
     walker-averaged series h̄_t = mean_w h_j(u_{w,t}): Var(h̄) τ̄ / steps with τ̄ the
     integrated time of that one series (Goodman & Weare 2010; emcee's
     autocorrelation tutorial, ``autocorr_gw2010``;
-    :func:`mcrender.mcmc.diagnostics.ensemble_mean`).  Batch means of h̄ over steps
+    :func:`mcrender.stats.chains.diagnostics.ensemble_mean`).  Batch means of h̄ over steps
     would estimate the same long-run variance; the integrated time is kept for the
     same 50 τ refusal rule as the Metropolis chains.  ``coupled=False`` gives the
     old independent-walkers error (a negative control in the tests).
 
     Returns:
-        :class:`mcrender.mcmc.estimate.PixelEstimate` (``tau``: the effective
+        :class:`mcrender.stats.chains.estimate.PixelEstimate` (``tau``: the effective
         integrated time per walker-step, comparable with a chain's τ).
     """
-    from mcrender.mcmc import estimate as estimate_lib
+    from mcrender.stats.chains import estimate as estimate_lib
 
     steps, walkers, dim = result.chain.shape
     u = np.minimum(result.chain.reshape(-1, dim), 1.0 - 2.0**-24).astype(np.float32)

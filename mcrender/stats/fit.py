@@ -452,13 +452,14 @@ class MeasuredPoints(NamedTuple):
 
 
 def points_from_rows(rows: list[dict]) -> MeasuredPoints:
-    """The measured points of results rows (one scene, one roulette variant).
+    """The measured points of one sweep (one scene, one variant of constant-q
+    roulette: the caller checks the policy), as plain mappings of columns.
 
     Uses the columns q, variance, variance_stderr, reliable, finite_variance_theory
     (False: the point is a lower bound), rays_per_sample, rays_stderr, mean, stderr.
 
     Raises:
-        FitError: rows of several variants or scenes, not roulette, fewer than 3
+        FitError: rows of several variants or scenes, fewer than 3
             usable points, or a missing column.
     """
     if not rows:
@@ -466,8 +467,6 @@ def points_from_rows(rows: list[dict]) -> MeasuredPoints:
     for key in ("variant", "scene_label"):
         if len({r.get(key) for r in rows}) != 1:
             raise FitError(f"the rows mix several values of {key!r}: fit one sweep")
-    if any(r.get("termination") != "roulette" for r in rows):
-        raise FitError("the fit applies to constant-q roulette rows only")
     need = ("q", "variance", "variance_stderr", "rays_per_sample", "rays_stderr",
             "mean", "stderr")  # fmt: skip
     for key in need:
@@ -803,98 +802,3 @@ def with_values(model: RouletteModel, **values) -> RouletteModel:
     return replace(model, values={**model.values, **values})
 
 
-# --- results rows -> fits (the runner's entry point) ---------------------------------
-
-
-def model_for_rows(rows: list[dict], emitted0: float, cost_tolerance: float = 0.0):
-    """The model to fit to one roulette sweep of results rows.
-
-    Spheres ("furnace", "cap"): the sphere structure, kappa from the direction
-    sampler (1 cosine, 4/3 uniform) and hit = 1 fixed; free rho and emission, and the
-    emitter fraction without NEE.  Triangle scenes ("mesh", a pixel query): kappa fixed
-    likewise (the fitted rho is then the effective albedo of the second moment,
-    sqrt(E[m²]/kappa)); free rho, emission, hit, first_hit and hit_memory, plus first
-    and first_fraction with collision scoring and NEE (the direct lighting of the
-    pixel's point) or the emitter fraction otherwise.
-
-    Raises:
-        FitError: rows of an estimator the model does not describe (area estimator,
-            MIS, shadow-ray roulette).
-    """
-    r = rows[0]
-    if r.get("estimator", "").split("/")[0] != "path" or r.get("mis", "none") != "none":
-        raise FitError(f"{r.get('label')}: the roulette model describes the path "
-                       "estimator without MIS only")  # fmt: skip
-    if r.get("shadow_threshold") is not None:
-        raise FitError(f"{r.get('label')}: shadow-ray roulette changes the cost "
-                       "model; not fitted")  # fmt: skip
-    nee, scoring = bool(r["nee"]), r["scoring"]
-    kappa = 1.0 if r.get("direction_sampling", "cosine") == "cosine" else 4.0 / 3.0
-    values = {"rho": 0.5, "emission": 1.0, "fraction": 1.0, "kappa": kappa,
-              "first": None, "first_fraction": None, "hit": 1.0,
-              "first_hit": None, "hit_memory": 0.0}  # fmt: skip
-    if r["scene"] == "mesh":
-        if nee and scoring == "collision":
-            free = ("rho", "emission", "first", "first_fraction")
-        else:
-            free = ("rho", "emission", "fraction")
-        free += ("hit", "first_hit", "hit_memory")
-    else:
-        free = ("rho", "emission") if nee else ("rho", "emission", "fraction")
-    return RouletteModel(
-        nee=nee, scoring=scoring, start_depth=int(r["depth"] or 0), free=free,
-        values=values, emitted0=float(emitted0), cost_tolerance=cost_tolerance,
-    )  # fmt: skip
-
-
-def fit_rows(
-    rows: list[dict],
-    per_bounce: list[dict],
-    curves: list[dict],
-    seed: int,
-    cost_tolerance: float = 0.0,
-) -> list[dict]:
-    """Fit every (scene, roulette variant) sweep of results rows; JSON-ready dicts.
-
-    Each entry has "scene_label", "variant" and either "fit" (the
-    :meth:`FitResult.summary`, plus "exact_q_star" where a closed-form curve of the
-    same sweep exists) or "refused" (why no posterior is reported: too few points, a
-    chain too short for its autocorrelation time, an estimator outside the model).
-    The emission seen directly, L_0, is the measured mean of the k = 0 row of the
-    per-depth statistics (deterministic for a pixel's centre ray and the spheres).
-    """
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        if r.get("termination") == "roulette":
-            groups.setdefault((r["scene_label"], r["variant"]), []).append(r)
-    bounce = {b["label"]: b for b in per_bounce}
-    out = []
-    for i, ((scene, variant), group) in enumerate(groups.items()):
-        entry: dict = {"scene_label": scene, "variant": variant}
-        b = bounce.get(group[0]["label"])
-        emitted0 = float(b["mean"][0]) if b is not None else 0.0
-        try:
-            model = model_for_rows(group, emitted0, cost_tolerance)
-            result = fit_variance_vs_q(
-                group, model, np.random.default_rng([int(seed), i])
-            )
-        except FitError as err:
-            entry["refused"] = str(err)
-            out.append(entry)
-            continue
-        summary = result.summary()
-        curve = next(
-            (c for c in curves if c["scene"] == scene and c["variant"] == variant),
-            None,
-        )
-        if curve is not None:
-            cq = np.asarray(curve["q"], np.float64)
-            eff = np.array([np.nan if v is None else v for v in
-                            curve["efficiency_rays"]], np.float64)  # fmt: skip
-            lo, hi = summary["q_star"]["searched"]
-            ok = np.isfinite(eff) & (cq >= lo) & (cq <= hi)
-            if ok.any():
-                summary["exact_q_star"] = float(cq[ok][np.argmax(eff[ok])])
-        entry["fit"] = summary
-        out.append(entry)
-    return out
