@@ -2,7 +2,7 @@
 
 Times ``triangles.intersect`` and ``triangles.occluded`` under ``vmap`` for random rays
 (and segments) inside the Cornell box, on the scene as loaded (its 36 triangles
-tested as 18 parallelograms, ``mesh.intersection_table``) and on the same triangles
+tested as 18 parallelograms, ``tables.intersection_table``) and on the same triangles
 tested one by one (``pair_quads=False``), interleaved in one process: compilation
 excluded (warm-up), ``block_until_ready``, medians of ``--repeats``.
 

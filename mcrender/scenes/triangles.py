@@ -5,8 +5,9 @@ materials (black seen from the back, as in Mitsuba), per-triangle RGB albedo and
 emitted radiance, and the tables to sample points by area (over all surfaces) and on
 the emitters (each emitting triangle is one light; it is chosen with a probability
 proportional to its emitted power, uniformly, or in proportion to its area, then a
-point is drawn uniformly on it).  Host-side loading (trimesh, OBJ/MTL, PLY, glTF) lives
-in :mod:`mcrender.scenes.mesh`; this module only needs jax.
+point is drawn uniformly on it).  Host-side loading (OBJ/MTL, PLY, glTF, trimesh) lives
+in :mod:`mcrender.scenes.mesh` and :mod:`mcrender.scenes.loaders`, the tables are built
+by :mod:`mcrender.scenes.tables`; this module only needs jax.
 
 Intersection tests each ray against every triangle, which suits the small scenes of
 the toolkit (up to a few thousand triangles).
@@ -21,8 +22,8 @@ Every function here is written for *one* ray and runs under ``vmap`` (lanes = ra
   pairs up into 18 rectangles) are tested as *one* primitive: the same test with the
   condition max(b1, b2) <= 1 instead of b1 + b2 <= 1, and the triangle hit read from
   which side of the shared diagonal the point lies on (b1 >= b2 or not).  Half the
-  tests; the pairs are found on the host by ``mesh.intersection_table`` (shared edge,
-  opposite corners r, s with r + s = p + q to 1e-7 of the scene scale).
+  tests; the pairs are found on the host by ``tables.intersection_table`` (shared
+  edge, opposite corners r, s with r + s = p + q to 1e-7 of the scene scale).
 * **Per-primitive rows, precomputed.**  ``TriangleScene.rows`` is a [13, P] table
   (structure of arrays): origin ``p``, ``n0 = a x b``, ``n1 = (b x n0) / |n0|^2``,
   ``n2 = (n0 x a) / |n0|^2`` (the precomputed form of Möller–Trumbore of Havel &
@@ -166,8 +167,8 @@ class TriangleScene(NamedTuple):
     light_pmf: jax.Array  # [3, T] probability of choosing triangle t as the light
     eps_offset: jax.Array  # [] origin offset of rays leaving a surface
     total_area: jax.Array  # []
-    # what rays are tested against (mesh.intersection_table): P <= T primitives, each a
-    # triangle or a parallelogram made of two triangles
+    # what rays are tested against (tables.intersection_table): P <= T primitives,
+    # each a triangle or a parallelogram made of two triangles
     rows: jax.Array  # [13, P] origin, n0, n1, n2 (Havel-Herout rows), shape s
     prim_tris: jax.Array  # int32 [2, P] triangle hit where b1 >= b2 / where b2 > b1
     tri_prim: jax.Array  # int32 [T] primitive of each triangle

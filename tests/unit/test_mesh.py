@@ -13,6 +13,7 @@ import pytest
 from mcrender.scenes import mesh
 from mcrender.scenes.base import SceneError
 from mcrender.scenes.camera import Camera
+from mcrender.scenes.loaders import gltf
 from mcrender.scenes.mesh import SceneWarning
 from mcrender.scenes.triangles import LIGHT_SELECTION
 
@@ -670,8 +671,8 @@ def test_gltf_with_external_or_embedded_buffers(tmp_path, embed):
 
 def test_gltf_strips_and_fans_keep_the_winding():
     quad = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=float)
-    strip = mesh._gltf_triangle_indices(5, np.array([0, 1, 2, 3]))
-    fan = mesh._gltf_triangle_indices(6, np.array([0, 1, 3, 2]))
+    strip = gltf.triangle_indices(5, np.array([0, 1, 2, 3]))
+    fan = gltf.triangle_indices(6, np.array([0, 1, 3, 2]))
     for tri in (strip, fan):
         v = quad[tri]
         cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])

@@ -1,0 +1,386 @@
+"""glTF 2.0 (``.gltf``, external or embedded buffers; ``.glb``) to :class:`MeshData`.
+
+The scene's node hierarchy is flattened to world space (a mirroring transform
+reverses the winding, as the spec says).  Albedo = ``baseColorFactor`` (RGB, spec
+default 1) times the triangle's mean ``COLOR_0``; emission = ``emissiveFactor`` times
+``KHR_materials_emissive_strength.emissiveStrength`` where present.  Metallic,
+roughness, ``doubleSided`` and alpha are ignored (surfaces are one-sided Lambertian);
+textures are ignored with a warning.  A primitive with neither a material nor
+``COLOR_0`` is an error.  Triangle modes 4, 5, 6 are read; points and lines are
+skipped.  ``NORMAL`` orients the faces.  Files that *require* an extension other than
+``KHR_materials_emissive_strength`` / ``KHR_mesh_quantization`` (Draco, meshopt) and
+sparse accessors are not supported.  trimesh's glTF loader is not used because it
+rounds ``baseColorFactor`` to 8 bits and drops the emissive-strength extension.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import struct
+import urllib.parse
+from pathlib import Path
+
+import numpy as np
+
+from mcrender.scenes.base import SceneError
+from mcrender.scenes.loaders.common import read_bytes
+from mcrender.scenes.tables import MeshData, normalize_rows
+
+__all__ = ["read", "triangle_indices"]
+
+
+_GL_COMPONENTS = {
+    5120: "i1",
+    5121: "u1",
+    5122: "i2",
+    5123: "u2",
+    5125: "u4",
+    5126: "f4",
+}
+_GL_WIDTH = {
+    "SCALAR": 1,
+    "VEC2": 2,
+    "VEC3": 3,
+    "VEC4": 4,
+    "MAT2": 4,
+    "MAT3": 9,
+    "MAT4": 16,
+}
+_GLTF_SUPPORTED_REQUIRED = {"KHR_materials_emissive_strength", "KHR_mesh_quantization"}
+_GLB_MAGIC = b"glTF"
+_GLB_JSON = 0x4E4F534A
+_GLB_BIN = 0x004E4942
+
+
+def _gltf_document(path: Path) -> tuple[dict, bytes | None]:
+    """(the JSON document, the GLB BIN chunk or None) of a .gltf or .glb file."""
+    data = read_bytes(path)
+    binary = None
+    if data[:4] == _GLB_MAGIC:
+        if len(data) < 20:
+            raise SceneError(f"{path}: GLB file is truncated")
+        version, length = struct.unpack_from("<II", data, 4)
+        if version != 2:
+            raise SceneError(f"{path}: GLB version {version} is not supported (need 2)")
+        offset, text = 12, None
+        while offset + 8 <= min(length, len(data)):
+            size, kind = struct.unpack_from("<II", data, offset)
+            chunk = data[offset + 8 : offset + 8 + size]
+            if len(chunk) < size:
+                raise SceneError(f"{path}: GLB chunk is truncated")
+            if kind == _GLB_JSON and text is None:
+                text = chunk
+            elif kind == _GLB_BIN and binary is None:
+                binary = chunk
+            offset += 8 + size
+        if text is None:
+            raise SceneError(f"{path}: GLB file has no JSON chunk")
+    elif path.suffix.lower() == ".glb":
+        raise SceneError(f"{path}: not a GLB file (no 'glTF' magic)")
+    else:
+        text = data
+    try:
+        doc = json.loads(text.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise SceneError(f"{path}: invalid glTF JSON ({err})") from None
+    if not isinstance(doc, dict):
+        raise SceneError(f"{path}: invalid glTF JSON (not an object)")
+    version = str(doc.get("asset", {}).get("version", ""))
+    if not version.startswith("2"):
+        raise SceneError(
+            f"{path}: glTF version {version!r} is not supported (need 2.x)"
+        )
+    missing = set(doc.get("extensionsRequired", [])) - _GLTF_SUPPORTED_REQUIRED
+    if missing:
+        raise SceneError(
+            f"{path}: requires glTF extension(s) {', '.join(sorted(missing))}, "
+            "which are not supported"
+        )
+    return doc, binary
+
+
+def _gltf_buffers(doc: dict, binary: bytes | None, path: Path) -> list[bytes]:
+    """The bytes of every buffer: the GLB BIN chunk, a data URI or a file beside."""
+    buffers = []
+    for i, buf in enumerate(doc.get("buffers", [])):
+        uri = buf.get("uri")
+        if uri is None:
+            if binary is None:
+                raise SceneError(
+                    f"{path}: buffer {i} has no uri and there is no GLB BIN"
+                )
+            data = binary
+        elif uri.startswith("data:"):
+            try:
+                data = base64.b64decode(uri.split(",", 1)[1])
+            except (IndexError, ValueError):
+                raise SceneError(f"{path}: buffer {i} has a bad data URI") from None
+        else:
+            target = path.parent / urllib.parse.unquote(uri)
+            try:
+                data = target.read_bytes()
+            except OSError:
+                raise SceneError(
+                    f"{path}: buffer {i} file {target} is missing or unreadable"
+                ) from None
+        if len(data) < buf.get("byteLength", 0):
+            raise SceneError(f"{path}: buffer {i} is shorter than its byteLength")
+        buffers.append(data)
+    return buffers
+
+
+def _gltf_accessor(
+    doc: dict, buffers: list[bytes], index: int, path: Path
+) -> np.ndarray:
+    """[count, width] accessor values: float64 for float/normalized, int64 else."""
+    where = f"{path}: accessor {index}"
+    try:
+        acc = doc["accessors"][index]
+        dtype = np.dtype("<" + _GL_COMPONENTS[acc["componentType"]])
+        width = _GL_WIDTH[acc["type"]]
+        count = int(acc["count"])
+    except (KeyError, IndexError, TypeError):
+        raise SceneError(f"{where} is missing or malformed") from None
+    if "sparse" in acc:
+        raise SceneError(f"{where}: sparse accessors are not supported")
+    if "bufferView" not in acc:
+        values = np.zeros((count, width), dtype)
+    else:
+        try:
+            view = doc["bufferViews"][acc["bufferView"]]
+            data = buffers[view["buffer"]]
+        except (KeyError, IndexError, TypeError):
+            raise SceneError(f"{where}: bad bufferView") from None
+        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        element = dtype.itemsize * width
+        stride = view.get("byteStride") or element
+        end = view.get("byteOffset", 0) + view.get("byteLength", 0)
+        if count and (start + stride * (count - 1) + element > min(end, len(data))):
+            raise SceneError(f"{where} reaches past the end of its bufferView")
+        values = np.ndarray(
+            (count, width), dtype, buffer=data, offset=start,
+            strides=(stride, dtype.itemsize),
+        ).copy()  # fmt: skip
+    if dtype.kind == "f":
+        return values.astype(np.float64)
+    if acc.get("normalized", False):
+        scale = float(np.iinfo(dtype).max)
+        return np.maximum(values.astype(np.float64) / scale, -1.0)
+    return values.astype(np.int64)
+
+
+def _quat_matrix(q) -> np.ndarray:
+    """3x3 rotation of a unit quaternion (x, y, z, w), glTF's order."""
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _node_matrix(node: dict) -> np.ndarray:
+    """4x4 local transform of a node: its ``matrix`` (column-major), else T R S."""
+    if "matrix" in node:
+        return np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T
+    m = np.eye(4)
+    q = np.asarray(node.get("rotation", [0, 0, 0, 1]), dtype=np.float64)
+    q = q / (np.linalg.norm(q) or 1.0)
+    m[:3, :3] = _quat_matrix(q) * np.asarray(node.get("scale", [1, 1, 1]), np.float64)
+    m[:3, 3] = node.get("translation", [0, 0, 0])
+    return m
+
+
+def triangle_indices(mode: int, idx: np.ndarray) -> np.ndarray:
+    """[N, 3] corner indices of mode 4 (triangles), 5 (strip) or 6 (fan), each
+    triangle wound like the first."""
+    if mode == 4:
+        return idx[: len(idx) // 3 * 3].reshape(-1, 3)
+    k = np.arange(max(len(idx) - 2, 0))
+    if mode == 5:  # strip: every other triangle reversed, to keep the winding
+        even = k % 2 == 0
+        a = idx[k]
+        b = np.where(even, idx[k + 1], idx[k + 2])
+        c = np.where(even, idx[k + 2], idx[k + 1])
+        return np.stack([a, b, c], -1)
+    return np.stack([np.full_like(k, idx[0]), idx[k + 1], idx[k + 2]], -1)  # fan
+
+
+def read(path: Path, notes: list[str]) -> MeshData:
+    """The triangles of a .gltf or .glb file (see the module docstring); a GLB is
+    told by its magic, whatever its suffix.
+
+    Raises:
+        SceneError: the file and what is wrong in it (a malformed document too).
+    """
+    try:
+        return _read_gltf_document(path, notes)
+    except (KeyError, IndexError, TypeError, AttributeError) as err:
+        raise SceneError(
+            f"{path}: malformed glTF ({type(err).__name__}: {err})"
+        ) from None
+
+
+def _read_gltf_document(path: Path, notes: list[str]) -> MeshData:
+    """:func:`read` without its net for malformed JSON structures."""
+    doc, binary = _gltf_document(path)
+    buffers = _gltf_buffers(doc, binary, path)
+    nodes = doc.get("nodes", [])
+    meshes = doc.get("meshes", [])
+    materials = doc.get("materials", [])
+
+    # --- scene graph -> (mesh, world matrix, name) ---
+    scenes = doc.get("scenes", [])
+    if scenes:
+        roots = scenes[doc.get("scene", 0)].get("nodes", [])
+    else:
+        children = {c for n in nodes for c in n.get("children", [])}
+        roots = [i for i in range(len(nodes)) if i not in children]
+    instances = []
+    stack = [(r, np.eye(4), 0) for r in reversed(roots)]
+    while stack:
+        i, parent, depth = stack.pop()
+        if depth > len(nodes):
+            raise SceneError(f"{path}: the node hierarchy has a cycle")
+        node = nodes[i]
+        world = parent @ _node_matrix(node)
+        if "mesh" in node:
+            mesh_name = meshes[node["mesh"]].get("name")
+            instances.append(
+                (node["mesh"], world, node.get("name") or mesh_name or f"node{i}")
+            )
+        stack.extend((c, world, depth + 1) for c in reversed(node.get("children", [])))
+    if not nodes and meshes:
+        instances = [
+            (m, np.eye(4), meshes[m].get("name") or f"mesh{m}")
+            for m in range(len(meshes))
+        ]
+
+    # --- materials ---
+    def material_values(index: int):
+        mat = materials[index]
+        name = mat.get("name") or f"material{index}"
+        where = f"{path}: material {name!r}"
+        pbr = mat.get("pbrMetallicRoughness", {})
+        base_rgba = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])  # spec default
+        base = np.asarray(base_rgba, np.float64)[:3]
+        emissive = np.asarray(mat.get("emissiveFactor", [0.0, 0.0, 0.0]), np.float64)
+        strength = (
+            mat.get("extensions", {})
+            .get("KHR_materials_emissive_strength", {})
+            .get("emissiveStrength", 1.0)
+        )
+        emissive = emissive * float(strength)
+        if base.shape != (3,) or not np.all(np.isfinite(base)):
+            raise SceneError(f"{where}: bad baseColorFactor {base.tolist()}")
+        if np.any(base < 0.0) or np.any(base > 1.0):
+            raise SceneError(
+                f"{where}: baseColorFactor {base.tolist()} must lie in [0, 1]"
+            )
+        if (
+            emissive.shape != (3,)
+            or not np.all(np.isfinite(emissive))
+            or np.any(emissive < 0)
+        ):
+            raise SceneError(
+                f"{where}: emission {emissive.tolist()} must be >= 0 and finite"
+            )
+        textures = [k for k in ("baseColorTexture",) if k in pbr]
+        textures += [k for k in ("emissiveTexture",) if k in mat]
+        if textures:
+            notes.append(f"{where}: {', '.join(textures)} ignored, using the factors")
+        return name, base, emissive
+
+    cache: dict[int, tuple] = {}
+    vertex_blocks, albedo_blocks, emission_blocks, normal_blocks = [], [], [], []
+    names: list[str] = []
+    mat_names: list[str] = []
+    skipped_modes = set()
+    for mesh_index, world, inst_name in instances:
+        linear = world[:3, :3]
+        mirror = np.linalg.det(linear) < 0.0
+        try:
+            normal_matrix = np.linalg.inv(linear).T
+        except np.linalg.LinAlgError:
+            normal_matrix = np.zeros((3, 3))
+        for p_index, prim in enumerate(meshes[mesh_index].get("primitives", [])):
+            mode = prim.get("mode", 4)
+            if mode not in (4, 5, 6):
+                skipped_modes.add(mode)
+                continue
+            attributes = prim.get("attributes", {})
+            if "POSITION" not in attributes:
+                raise SceneError(
+                    f"{path}: mesh {mesh_index} primitive {p_index} has no POSITION"
+                )
+            pos = _gltf_accessor(doc, buffers, attributes["POSITION"], path)[:, :3]
+            if "indices" in prim:
+                idx = _gltf_accessor(doc, buffers, prim["indices"], path)[:, 0]
+            else:
+                idx = np.arange(len(pos))
+            tri = triangle_indices(mode, idx.astype(np.int64))
+            if len(tri) == 0:
+                continue
+            if tri.min() < 0 or tri.max() >= len(pos):
+                raise SceneError(
+                    f"{path}: mesh {mesh_index} primitive {p_index}: an index is out "
+                    f"of range 0..{len(pos) - 1}"
+                )
+            if mirror:
+                tri = tri[:, [0, 2, 1]]
+            world_pos = pos @ linear.T + world[:3, 3]
+            colour = None
+            if "COLOR_0" in attributes:
+                colour = _gltf_accessor(doc, buffers, attributes["COLOR_0"], path)
+                colour = colour[:, :3]  # RGBA -> RGB: alpha is ignored
+            if "material" in prim:
+                m = prim["material"]
+                if m not in cache:
+                    if not (isinstance(m, int) and 0 <= m < len(materials)):
+                        raise SceneError(
+                            f"{path}: a primitive refers to material {m!r}, "
+                            "which does not exist"
+                        )
+                    cache[m] = material_values(m)
+                mat_name, base, emissive = cache[m]
+            elif colour is not None:
+                mat_name, base, emissive = "COLOR_0", np.ones(3), np.zeros(3)
+            else:
+                raise SceneError(
+                    f"{path}: mesh {meshes[mesh_index].get('name') or mesh_index!r} "
+                    f"primitive {p_index} has no material and no COLOR_0, so its "
+                    "albedo is unknown"
+                )
+            albedo = np.broadcast_to(base, (len(tri), 3))
+            if colour is not None:
+                albedo = albedo * colour[tri].mean(axis=1)
+            vertex_blocks.append(world_pos[tri])
+            albedo_blocks.append(albedo)
+            emission_blocks.append(np.broadcast_to(emissive, (len(tri), 3)))
+            if "NORMAL" in attributes:
+                n = _gltf_accessor(doc, buffers, attributes["NORMAL"], path)[:, :3]
+                n = normalize_rows(n @ normal_matrix.T)
+                normal_blocks.append(n[tri].sum(axis=1))
+            else:
+                normal_blocks.append(np.zeros((len(tri), 3)))
+            names += [inst_name] * len(tri)
+            mat_names += [mat_name] * len(tri)
+    if skipped_modes:
+        notes.append(
+            f"{path}: skipped primitives of mode(s) {sorted(skipped_modes)} "
+            "(points/lines)"
+        )
+    if not vertex_blocks:
+        raise SceneError(f"{path}: no triangles")
+    normals = np.concatenate(normal_blocks)
+    return MeshData(
+        vertices=np.concatenate(vertex_blocks),
+        albedo=np.concatenate(albedo_blocks),
+        emission=np.concatenate(emission_blocks),
+        normals=np.where(np.isfinite(normals), normals, 0.0),
+        names=names,
+        materials=mat_names,
+    )
