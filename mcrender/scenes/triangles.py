@@ -38,67 +38,33 @@ Every function here is written for *one* ray and runs under ``vmap`` (lanes = ra
   axis.
 * **One fused min carrying (t, prim).**  XLA:CPU splits a loop body with two
   outputs (t and prim) into two fusions that each recompute the whole test, and runs
-  a variadic (t, index) reduction ~3x slower than a plain min.  So the nearest hit is
-  found with *one* int32 min over ``key = bits(t) with its low b bits replaced by the
-  triangle's index within its block`` (t > 0, so the int order of the bits is the
-  float order), then ``t`` is recomputed exactly (float32) for the winner.  Blocks
-  hold at most 64 triangles (b <= 6): within a block, two candidates whose t agree in
-  all but the last b mantissa bits (a relative 2^(b-23) <= 7.6e-6, far below
-  ``eps_offset``) are ordered by index; across blocks the exact t decides.  The
-  Cornell box (18 primitives) is one block.
+  a variadic (t, index) reduction several times slower than a plain min.  So the
+  nearest hit is found with *one* int32 min over ``key = bits(t) with its low b bits
+  replaced by the triangle's index within its block`` (t > 0, so the int order of the
+  bits is the float order), then ``t`` is recomputed exactly (float32) for the
+  winner.  Blocks hold at most 64 triangles (b <= 6): within a block, two candidates
+  whose t agree in all but the last b mantissa bits (a relative 2^(b-23) <= 7.6e-6,
+  far below ``eps_offset``) are ordered by index; across blocks the exact t decides.
+  The Cornell box (18 primitives) is one block.
 * **Visibility** is the same loop with a boolean OR as the carry.
 
-Measured (shared 2-vCPU AMD EPYC, AVX-512, load 2-5 from other jobs; jax 0.10.2 CPU;
-float32).  Micro-benchmark: 16,384 rays from random points in the Cornell box (36
-triangles), 20 calls under ``vmap`` in a ``fori_loop``, median of 7 interleaved
-runs, M rays/s.  The first four rows ran in one process; the others in earlier runs
-(ranges: the load changed between runs).
+Why this layout: each alternative was timed (a micro-benchmark, later
+``benchmarks/bench_triangles.py``; the figures and their machine are in
+``benchmarks/README.md``).  The original code ([T, 3] vectors, ``jnp.cross``, sums
+over the length-3 axis, ``argmin`` and gathers) was the slowest by far; a dense
+[rays, T] structure of arrays was several times faster; the loop over triangles with
+one int32 key min and ``t`` recomputed beat every variant of the dense form, of the
+(t, prim) carry and of the unroll factor; testing parallelograms instead of their two
+triangles gained again.  Unrolling all 36 triangles of the (t, prim) form made XLA
+duplicate the select chains (far slower, and long compilations).
 
-=========================================================  ==========  ==========
-layout                                                     intersect   occluded
-=========================================================  ==========  ==========
-original: [T, 3] vectors, ``jnp.cross``, sums over the       0.48        0.46
-length-3 axis, ``argmin`` + gathers
-structure of arrays, dense [rays, T], ``min`` then          10.0        14.0
-``min(where(t == t_min, index))``
-loop over triangles, (t, prim) carry, unroll 4              11.2        22.5
-**loop, one int32 key min, exact t recomputed** (this;      **23.1**    **30.5**
-unroll 6, visibility unroll 12)
--- earlier runs --
-original                                                   0.15-0.22    0.14
-structure of arrays, dense, ``argmin``                        2.8        --
-same, one variadic (t, index) ``lax.reduce``                  3.3        --
-same, ``min`` + ``min(where(...))``                          5.5-9.9     9.1
-same, Havel–Herout rows / Baldwin–Weber (3x3 inverse) rows   6.2 / 6.1   --
-same, T padded to 48, rows made contiguous (barrier)         6.6-7.3     --
-loop, (t, prim) carry + barrier on t                        no gain      --
-loop, two passes (exact t_min, then its index)              no gain      --
-loop, key min, unroll 1 (4, 9, 12: 15.6, 16.6, 14.6)        10.6        --
-loop, key min, fully unrolled (36)                           0.55       25-30
-loop, key min, 16-triangle blocks (3 exact merges)           6.1         --
--- later, benchmarks/bench_triangles.py (2^18 rays x 4) --
-loop, key min, 36 triangles                                  31.6        31.2
-**same loop, 18 parallelograms** (this)                     **50.6**    **43.2**
-visibility division-free (sign-folded comparisons)           --        no gain
-visibility unroll 6 (12, 18, 36: 30.9, 31.6, 35.2)           --        25.2
-=========================================================  ==========  ==========
-
-Unrolling all 36 triangles of the (t, prim) form made XLA duplicate the select chains
-(0.01-0.56 M rays/s, 23-61 s of compilation).  Hits agree with a float64 reference
-(200,000 random rays in the Cornell box, and random soups of 1 to 1000 triangles):
-no missed or extra hit, a different triangle only where two triangles give the same
-point (shared edges), hit points within 3-6e-7 of their plane (the original
-Möller–Trumbore code: 2-9e-7), visibility identical.
-
-End to end (``benchmarks/bench_cornell.py``: Cornell box 128x128, 64 spp, NEE,
-``ThroughputRoulette(5)``, one process, load ~3.5; M paths/s): original 0.035, structure
-of arrays 0.320, loop with the (t, prim) carry 0.402, this layout 0.398, Mitsuba 3
-``llvm_ad_rgb`` 1.04 in the same run.  Profiled (XLA thunk times attributed to source
-lines), the triangle operations are then about a third of a path step; the counter
-hash (``streams``), the camera rays of path regeneration and the harness take most of
-the rest.  Later (parallelograms, and the harness's tail compaction): 0.993 against
-Mitsuba's 1.540 in the same run, the parallelograms 1.08x of that end to end
-(``benchmarks/README.md``).
+Hits agree with a float64 reference (200,000 random rays in the Cornell box, and
+random soups of 1 to 1000 triangles): no missed or extra hit, a different triangle
+only where two triangles give the same point (shared edges), hit points within
+3-6e-7 of their plane (the original Möller–Trumbore code: 2-9e-7), visibility
+identical.  End to end (``benchmarks/bench_cornell.py``, profiled), the triangle
+operations are about a third of a path step; the counter hash (``streams``), the
+camera rays of path regeneration and the harness take most of the rest.
 
 Epsilon policy (written down, tested):
 

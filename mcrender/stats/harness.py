@@ -19,14 +19,14 @@ swept numbers (termination parameters, albedo, seed, offsets) are traced, so a w
 sweep runs one compiled program.  Compilation is done ahead of time and excluded from
 the measured seconds.
 
-Throughput (white furnace, 5 vertices a path, 2-core EPYC; ``benchmarks/README.md``):
+Throughput (the measurements behind these choices are in ``benchmarks/README.md``):
 one XLA:CPU execution keeps about one core busy (its intra-op threads mostly wait), so
-the chunks of a run execute on one thread per core, ``MAX_WORKERS`` at most: two
-concurrent chunks ran 1.7x faster than the same chunks in turn, with less CPU time.
-A run with fewer chunks than cores has its chunks split (down to 32 samples a lane).
-Defaults: 4096 lanes (the kernel's arrays stay in the 1 MB L2: 16384 lanes ran 1.35x
-slower at record_depth 8), chunks of 2^20 samples (lane occupancy 0.93: the last
-paths of a chunk run with the other lanes idle).
+the chunks of a run execute on one thread per core, ``MAX_WORKERS`` at most:
+concurrent chunks ran faster than the same chunks in turn, with less CPU time.  A run
+with fewer chunks than cores has its chunks split (down to 32 samples a lane).
+Defaults: 4096 lanes (the kernel's arrays stay in a core's L2 cache; more lanes ran
+slower at record_depth 8), chunks of 2^20 samples (large enough that few lanes idle
+while the last paths of a chunk finish).
 """
 
 from __future__ import annotations
@@ -193,27 +193,26 @@ def _prologue(
 
     Lanes form ``n_queries`` groups of ``group`` lanes; a lane only takes samples of
     its group's query, so per-query statistics need no scatter (XLA's CPU scatter
-    costs ~60 ns an update, more than a whole path step).  A group is split in teams
+    costs more an update than a whole path step).  A group is split in teams
     of ``team`` lanes; team j takes the samples j, j + T, j + 2T, ... (T teams), a
     finished lane taking its team's next one (a prefix sum over ``team`` lanes only:
-    a prefix sum over all lanes costs a third of a path step on the CPU).
+    a prefix sum over all lanes costs a large part of a path step on the CPU).
 
-    Layout (measured on the 2-core EPYC, see ``benchmarks/README.md``):
+    Layout (each choice measured, figures in ``benchmarks/README.md``):
 
     * lanes are the *last* axis of every array (``vmap`` with axis -1): a vector
       field is [3, lanes], rows contiguous (batch-first [lanes, 3], with its
-      reductions over a minor axis of 3, made the step alone 1.4x slower and the
-      kernel 1.1x);
+      reductions over a minor axis of 3, made the step and the kernel slower);
     * lane ``l`` is member ``l // teams`` of team ``l % teams``: the members of a team
       are contiguous rows, so sums and prefix sums over a team are 7 element-wise adds;
     * statistics are power sums per *team*, not per lane: 7 accumulators per channel
       and team, 1/8 of the memory the kernel reads and writes each step (per-lane
-      sums made record_depth 8 run at 0.6 M paths/s);
+      sums made record_depth 8 much slower);
     * the step's outputs, the per-sample accumulators and the regeneration mask are
       materialised once each (:func:`_materialize`).  Without the first, XLA
       recomputed the step's hash and roulette decision inside every select of the
-      regeneration: 5x slower; without the mask 1.7x; without the accumulators 2x at
-      record_depth 8.
+      regeneration, and without the mask or the accumulators the kernel was slower
+      too.
     """
     _TRACES["chunk"] += 1
     teams_per_group = group // team
@@ -412,7 +411,7 @@ _PROLOGUE = jax.jit(_prologue, static_argnums=(0, 1, 2, 3, 4))
 _LOOP = jax.jit(_loop, static_argnums=(0, 1, 2, 3))
 _NARROW = jax.jit(_narrow, static_argnums=0)
 #: XLA:CPU options of the chunk kernel: 512-bit vectors where the CPU has them
-#: (AVX-512; +9 % on the EPYC for record_depth 1 and 8, the same results).
+#: (AVX-512; faster there, the same results).
 _CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 _COMPILED: dict[Any, Any] = {}
 
@@ -455,7 +454,8 @@ class _Chunk:
     fit in a narrower loop (``_COMPACT_WIDTHS``) are gathered into it; the statistics
     of every lane are put back in place on the host.  The arithmetic of each lane is
     unchanged (the results agree to float32 rounding), and the narrower loops are
-    separate programs (XLA:CPU ran a second loop in the same program ~10x slower).
+    separate programs (XLA:CPU ran a second loop in the same program far slower;
+    ``benchmarks/README.md``, "Tail compaction").
     """
 
     def __init__(self, static, dynamic):
