@@ -42,6 +42,7 @@ from mcrender.scenes.triangles import LIGHT_SELECTION, TriangleScene
 __all__ = [
     "MeshData",
     "validate",
+    "check_count",
     "orient",
     "is_degenerate",
     "normalize_rows",
@@ -52,12 +53,29 @@ __all__ = [
     "luminance",
     "LUMINANCE_WEIGHTS",
     "PARALLELOGRAM_TOL",
+    "MAX_TRIANGLES",
+    "MAX_COORDINATE",
+    "MAX_EMISSION",
 ]
 
 #: Rec. 709 / sRGB-primaries luminance weights of linear RGB.
 LUMINANCE_WEIGHTS = types.LUMINANCE
 
 _DEGENERATE_REL = 1e-7
+
+#: The most triangles a scene may have.  Every ray is tested against every primitive
+#: (no acceleration structure), so far smaller scenes are already slow to render; the
+#: bound keeps a hostile file from exhausting memory or time while it is read.
+MAX_TRIANGLES = 1_000_000
+
+#: The largest coordinate magnitude.  The intersection test runs in float32 and
+#: forms products of three coordinates (``(r . n0)`` with ``n0 = a x b``), which
+#: overflow float32 (3.4e38) beyond about 7e12; this bound leaves a margin.
+MAX_COORDINATE = 1e12
+
+#: The largest emitted radiance in a channel: stored in float32 and multiplied by
+#: path throughputs and inverse pdfs, it must stay far below float32's 3.4e38.
+MAX_EMISSION = 1e30
 
 
 def luminance(rgb) -> np.ndarray:
@@ -93,14 +111,16 @@ def _label(tris: MeshData, t: int) -> str:
 
 
 def validate(tris: MeshData, where: str) -> None:
-    """Check what the tables need: triangles, finite coordinates, albedo in [0, 1]
-    and emission >= 0, finite.
+    """Check what the tables need: 1 to :data:`MAX_TRIANGLES` triangles, finite
+    coordinates of magnitude at most :data:`MAX_COORDINATE`, albedo in [0, 1] and
+    emission in [0, :data:`MAX_EMISSION`].
 
     Raises:
         SceneError: ``where`` (the file), what is wrong and the first culprit.
     """
     if len(tris.vertices) == 0:
         raise SceneError(f"{where}: no triangles")
+    check_count(where, "triangles", len(tris.vertices), MAX_TRIANGLES)
     bad = ~np.all(np.isfinite(tris.vertices), axis=(1, 2))
     if bad.any():
         t = int(np.flatnonzero(bad)[0])
@@ -108,21 +128,36 @@ def validate(tris: MeshData, where: str) -> None:
             f"{where}: NaN or infinite vertex coordinate in {int(bad.sum())} "
             f"triangle(s), first {_label(tris, t)}: {tris.vertices[t].tolist()}"
         )
+    bad = np.abs(tris.vertices).max(axis=(1, 2)) > MAX_COORDINATE
+    if bad.any():
+        t = int(np.flatnonzero(bad)[0])
+        raise SceneError(
+            f"{where}: a vertex coordinate exceeds {MAX_COORDINATE:g} in magnitude "
+            f"(the float32 intersection test would overflow) in {int(bad.sum())} "
+            f"triangle(s), first {_label(tris, t)}: {tris.vertices[t].tolist()}"
+        )
     for what, values, upper in (
         ("albedo", tris.albedo, 1.0),
-        ("emission", tris.emission, None),
+        ("emission", tris.emission, MAX_EMISSION),
     ):
-        ok = np.isfinite(values) & (values >= 0.0)
-        if upper is not None:
-            ok &= values <= upper
+        ok = np.isfinite(values) & (values >= 0.0) & (values <= upper)
         bad = ~np.all(ok, axis=1)
         if bad.any():
             t = int(np.flatnonzero(bad)[0])
-            domain = "[0, 1]" if upper is not None else ">= 0 and finite"
+            domain = "[0, 1]" if upper == 1.0 else f">= 0 and at most {upper:g}"
             raise SceneError(
                 f"{where}: {what} must be {domain} in every channel, "
                 f"{_label(tris, t)} has {values[t].tolist()}"
             )
+
+
+def check_count(where: str, what: str, count: int, limit: int) -> None:
+    """Raise a SceneError naming ``where`` when ``count`` of ``what`` exceed ``limit``
+    (checked by the loaders before they allocate, and by :func:`validate`)."""
+    if count > limit:
+        raise SceneError(
+            f"{where}: {count:,} {what}, more than the {limit:,} a scene may have"
+        )
 
 
 def orient(vertices: np.ndarray, normals: np.ndarray | None) -> np.ndarray:

@@ -687,3 +687,281 @@ def test_other_formats_go_through_trimesh(tmp_path):
     trimesh.creation.box().export(path)
     with pytest.raises(SceneError, match="box.stl: no colours, so no albedo"):
         mesh.load(path)
+
+
+# --- references outside the scene's folder (glTF buffers and images, MTL) ---------
+
+_TRIANGLE = struct.pack("<9f", 0, 0, 0, 1, 0, 0, 0, 1, 0)
+
+
+def _gltf_doc(uri):
+    """A one-triangle emitting glTF whose buffer is ``uri``."""
+    return {
+        "asset": {"version": "2.0"},
+        "buffers": [{"uri": uri, "byteLength": 36}],
+        "bufferViews": [{"buffer": 0, "byteLength": 36}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3"}
+        ],
+        "materials": [{"emissiveFactor": [1, 1, 1]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "material": 0}]}],
+        "nodes": [{"mesh": 0}],
+        "scenes": [{"nodes": [0]}],
+    }
+
+
+def _data_uri(data: bytes) -> str:
+    import base64
+
+    return "data:application/octet-stream;base64," + base64.b64encode(data).decode()
+
+
+def _scene_dir(tmp_path):
+    """tmp_path/scene/ (the scene's folder) beside tmp_path/secret.bin."""
+    (tmp_path / "secret.bin").write_bytes(_TRIANGLE)
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    return folder
+
+
+def test_gltf_relative_and_data_uris_load(tmp_path):
+    folder = _scene_dir(tmp_path)
+    (folder / "buffers").mkdir()
+    (folder / "buffers" / "tri.bin").write_bytes(_TRIANGLE)
+    for name, uri in (
+        ("beside.gltf", "buffers/tri.bin"),
+        ("escaped.gltf", "buffers/%74ri.bin"),
+        ("inline.gltf", _data_uri(_TRIANGLE)),
+    ):
+        path = _write(folder, name, json.dumps(_gltf_doc(uri)))
+        assert mesh.load(path).scene.v0.shape == (1, 3)
+
+
+@pytest.mark.parametrize(
+    "uri, why",
+    [
+        ("/etc/passwd", "is an absolute path"),
+        ("/dev/zero", "is an absolute path"),
+        ("../secret.bin", "leads outside the scene's folder"),
+        ("../../secret.bin", "leads outside the scene's folder"),
+        ("buffers/../../secret.bin", "leads outside the scene's folder"),
+        ("%2e%2e/secret.bin", "leads outside the scene's folder"),
+        ("file:///etc/passwd", "is an absolute URI"),
+        ("http://example.com/tri.bin", "is an absolute URI"),
+        ("//server/share/tri.bin", "is an absolute URI"),
+        ("tri%00.bin", "holds a NUL character"),
+    ],
+)
+def test_gltf_buffer_uri_outside_the_folder_is_refused(tmp_path, uri, why):
+    path = _write(_scene_dir(tmp_path), "scene.gltf", json.dumps(_gltf_doc(uri)))
+    message = _named(path) + ": buffer 0 uri " + re.escape(repr(uri)) + " " + why
+    with pytest.raises(SceneError, match=message):
+        mesh.load(path)
+
+
+def test_gltf_uri_through_a_symlink_out_of_the_folder_is_refused(tmp_path):
+    folder = _scene_dir(tmp_path)
+    (folder / "link.bin").symlink_to(tmp_path / "secret.bin")
+    (folder / "linked").symlink_to(tmp_path, target_is_directory=True)
+    for uri in ("link.bin", "linked/secret.bin"):
+        path = _write(folder, "scene.gltf", json.dumps(_gltf_doc(uri)))
+        with pytest.raises(SceneError, match=re.escape(repr(uri)) + " leads outside"):
+            mesh.load(path)
+
+
+def test_gltf_image_uri_outside_the_folder_is_refused(tmp_path):
+    """Images are not read (textures are ignored), but a hostile URI is refused."""
+    doc = _gltf_doc(_data_uri(_TRIANGLE))
+    doc["images"] = [{"uri": "texture.png"}, {"uri": "/etc/shadow"}]
+    path = _write(_scene_dir(tmp_path), "scene.gltf", json.dumps(doc))
+    with pytest.raises(SceneError, match=_named(path) + ": image 1 uri '/etc/shadow'"):
+        mesh.load(path)
+
+
+def test_glb_external_buffer_outside_the_folder_is_refused(tmp_path):
+    """A .glb may name external buffers too; the same rule applies."""
+    text = json.dumps(_gltf_doc("../secret.bin")).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text
+    data = b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body
+    path = _write_bytes(_scene_dir(tmp_path) / "scene.glb", data)
+    with pytest.raises(SceneError, match=_named(path) + ".*'../secret.bin' leads"):
+        mesh.load(path)
+
+
+def test_obj_material_library_outside_the_folder_is_refused(tmp_path):
+    folder = _scene_dir(tmp_path)
+    _write(tmp_path, "scene.mtl", MTL)
+    for spec in ("../scene.mtl", str(tmp_path / "scene.mtl")):
+        path = _write(folder, "scene.obj", OBJ.replace("scene.mtl", spec))
+        with pytest.raises(
+            SceneError, match=_named(path) + ": line 1: material library .*refused"
+        ):
+            mesh.load(path)
+
+
+# --- hostile files: one SceneError line naming the file ----------------------------
+
+_GARBAGE = np.random.default_rng(7).integers(0, 256, 4096, dtype=np.uint8).tobytes()
+_PLY_HEAD = PLY_ASCII.split("end_header\n")[0] + "end_header\n"
+_BINARY_PLY = (
+    b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+    b"property float y\nproperty float z\nelement face {faces}\n"
+    b"property list uchar int vertex_indices\nproperty float red\n"
+    b"property float green\nproperty float blue\nend_header\n"
+)
+
+
+def _gltf_edit(edit):
+    doc = _gltf_doc(_data_uri(_TRIANGLE))
+    edit(doc)
+    return json.dumps(doc)
+
+
+def _binary_ply(corner, faces=b"1"):
+    face = struct.pack("<B3i3f", 3, 0, 1, corner, 0.5, 0.5, 0.5)
+    return _BINARY_PLY.replace(b"{faces}", faces) + _TRIANGLE + face
+
+
+HOSTILE = {
+    # empty files and binary garbage, in every format
+    **{f"empty.{ext}": b"" for ext in ("obj", "ply", "gltf", "glb", "stl", "off")},
+    **{f"garbage.{ext}": _GARBAGE for ext in ("obj", "ply", "gltf", "glb", "stl")},
+    "zeros.obj": b"\0" * 1000,
+    "utf16.obj": OBJ.encode("utf-16"),
+    # NaN, infinite and too large coordinates
+    "nan.obj": OBJ.replace("v 0 1 0", "v 0 nan 0"),
+    "inf.obj": OBJ.replace("v 0 1 0", "v 0 1e999 0"),
+    "far.obj": OBJ.replace("v 0 1 0", "v 0 1e300 0"),
+    "beyond_float32.obj": OBJ.replace("v 0 1 0", "v 0 1e39 0"),
+    "nan.ply": _PLY_HEAD + "0 0 0\n1 nan 0\n1 1 0\n0 1 0\n0 0 1\n"
+    + PLY_ASCII.split("0 0 1\n", 1)[1],
+    "nan_transform.gltf": _gltf_edit(
+        lambda d: d["nodes"][0].update(matrix=[1e999] * 16)
+    ),
+    # indices out of range
+    "index_high.obj": OBJ + "f 1 2 99\n",
+    "index_negative.obj": OBJ + "f 1 2 -99\n",
+    "index_zero.obj": OBJ + "f 0 1 2\n",
+    "index_huge.obj": OBJ + "f 1 2 99999999999999999999999\n",
+    "index_high.ply": PLY_ASCII.replace("3 0 4 1", "3 0 4 9"),
+    "index_negative.ply": PLY_ASCII.replace("3 0 4 1", "3 0 4 -1"),
+    "index_high_binary.ply": _binary_ply(2**31 - 1),
+    "index_negative_binary.ply": _binary_ply(-2),
+    "index_high.gltf": _gltf_edit(
+        lambda d: (
+            d["buffers"].append({"uri": _data_uri(struct.pack("<3I", 0, 1, 7))}),
+            d["bufferViews"].append({"buffer": 1, "byteLength": 12}),
+            d["accessors"].append(
+                {"bufferView": 1, "componentType": 5125, "count": 3, "type": "SCALAR"}
+            ),
+            d["meshes"][0]["primitives"][0].update(indices=1),
+        )
+    ),
+    # only degenerate triangles
+    "degenerate.obj": "mtllib scene.mtl\nusemtl lamp\nv 0 0 0\nv 1 0 0\nv 2 0 0\n"
+    "f 1 2 3\nf 1 1 2\n",
+    "tiny.obj": "mtllib scene.mtl\nusemtl lamp\nv 0 0 0\nv 1e-30 0 0\nv 0 1e-30 0\n"
+    "f 1 2 3\n",
+    "degenerate.ply": _PLY_HEAD.replace("vertex 5", "vertex 3")
+    .replace("face 2", "face 1")
+    + "0 0 0\n1 0 0\n2 0 0\n3 0 1 2 255 255 255 1 1 1\n",
+    "degenerate.gltf": _gltf_edit(lambda d: d["nodes"][0].update(scale=[0, 0, 0])),
+    # counts that would exhaust memory or time
+    "huge_count.ply": _PLY_HEAD.replace("vertex 5", "vertex 1000000000000") + "0 0 0\n",
+    "huge_faces_binary.ply": _binary_ply(2, faces=b"4000000000"),
+    "rows_beyond_data.ply": _PLY_HEAD.replace("face 2", "face 900000") + "0 0 0\n" * 5,
+    "huge_count.gltf": _gltf_edit(lambda d: d["accessors"][0].update(count=10**12)),
+    "huge_zero_accessor.gltf": _gltf_edit(
+        lambda d: (
+            d["accessors"][0].pop("bufferView"),
+            d["accessors"][0].update(count=10**12),
+        )
+    ),
+    "negative_count.gltf": _gltf_edit(lambda d: d["accessors"][0].update(count=-3)),
+    "negative_offset.gltf": _gltf_edit(
+        lambda d: d["bufferViews"][0].update(byteOffset=-12)
+    ),
+    "node_bomb.gltf": _gltf_edit(
+        lambda d: d.update(
+            nodes=[{"children": [1] * 50}]
+            + [{"children": [i + 2] * 50} for i in range(30)]
+            + [{"mesh": 0}]
+        )
+    ),
+    "node_cycle.gltf": _gltf_edit(
+        lambda d: d.update(nodes=[{"mesh": 0, "children": [1]}, {"children": [0]}])
+    ),
+    "deep.gltf": '{"asset": {"version": "2.0"}, "x": '
+    + "[" * 100000
+    + "]" * 100000
+    + "}",
+    # malformed structures
+    "bad_colour.gltf": _gltf_edit(
+        lambda d: d["materials"][0].update(
+            pbrMetallicRoughness={"baseColorFactor": "red"}
+        )
+    ),
+    "bad_rotation.gltf": _gltf_edit(lambda d: d["nodes"][0].update(rotation=[1])),
+    "bad_strength.gltf": _gltf_edit(
+        lambda d: d["materials"][0].update(
+            extensions={"KHR_materials_emissive_strength": {"emissiveStrength": "x"}}
+        )
+    ),
+    "uri_not_a_string.gltf": _gltf_edit(lambda d: d["buffers"][0].update(uri=5)),
+    "truncated.glb": b"glTF" + struct.pack("<IIII", 2, 10**9, 10**9, 0x4E4F534A),
+    "hot_emission.obj": OBJ.replace("scene.mtl", "hot.mtl"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE))
+def test_hostile_file_gives_one_scene_error_naming_it(tmp_path, name):
+    _write(tmp_path, "scene.mtl", MTL)
+    _write(tmp_path, "hot.mtl", MTL.replace("Ke 4 4 4", "Ke 1e35 1 1"))
+    data = HOSTILE[name]
+    data = data if isinstance(data, bytes) else data.encode()
+    path = _write_bytes(tmp_path / name, data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no numpy noise on the way
+        with pytest.raises(SceneError) as caught:
+            mesh.load(path)
+    message = str(caught.value)
+    assert message.startswith(str(path))
+    assert "\n" not in message
+
+
+def test_a_file_too_large_is_refused_before_it_is_read(tmp_path):
+    from mcrender.scenes.loaders import common
+
+    path = tmp_path / "huge.obj"
+    with open(path, "wb") as f:  # sparse: no disk space used
+        f.truncate(common.MAX_FILE_BYTES + 1)
+    size = f"{common.MAX_FILE_BYTES + 1:,} bytes, more than the 256 MiB"
+    with pytest.raises(SceneError, match=_named(path) + ": " + size):
+        mesh.load(path)
+
+
+def test_a_fifo_is_refused_without_waiting(tmp_path):
+    import os
+
+    path = tmp_path / "pipe.obj"
+    os.mkfifo(path)
+    with pytest.raises(SceneError, match=_named(path) + ": not a regular file"):
+        mesh.load(path)
+
+
+def test_too_many_triangles_are_refused(tmp_path, monkeypatch):
+    """The bound is checked while reading, before arrays are made for the triangles
+    (a smaller bound here, so that the test file stays small)."""
+    from mcrender.scenes import tables
+    from mcrender.scenes.loaders import obj
+
+    monkeypatch.setattr(obj, "MAX_TRIANGLES", 3)
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "many.obj", OBJ + "f 1 2 4\nf 2 3 4\n")
+    with pytest.raises(SceneError, match=_named(path) + ": 4 triangles, more than"):
+        mesh.load(path)
+    monkeypatch.setattr(tables, "MAX_TRIANGLES", 1)  # every format, after reading
+    path = _write(tmp_path, "two.ply", PLY_ASCII)
+    with pytest.raises(SceneError, match=_named(path) + ": 3 triangles, more than"):
+        mesh.load(path)

@@ -1,9 +1,10 @@
 """Other mesh formats (STL, OFF, ...) through trimesh: geometry and colours only.
 
 These formats carry no emitted radiance (nothing emits) and often no colour: a mesh
-without colours is an error, since its albedo is unknown.  trimesh is imported only
-here and only when such a file is read or the formats are listed (it is slow to
-import).
+without colours is an error, since its albedo is unknown.  Compressed archives
+(``.zip``, ``.bz2``, ``.tar.gz``, ...) are not read: trimesh unpacks them in memory,
+and their unpacked size is unknown until then.  trimesh is imported only here and
+only when such a file is read or the formats are listed (it is slow to import).
 """
 
 from __future__ import annotations
@@ -14,16 +15,23 @@ import numpy as np
 
 from mcrender.scenes.base import SceneError
 from mcrender.scenes.loaders.common import read_bytes
-from mcrender.scenes.tables import MeshData
+from mcrender.scenes.tables import MAX_TRIANGLES, MeshData, check_count
 
 __all__ = ["read", "suffixes"]
 
+_ARCHIVES = ("zip", "bz2", "gz", "xz", "tar")
+
 
 def suffixes() -> tuple[str, ...]:
-    """The suffixes of every format trimesh reads (``.stl``, ``.off``, ...)."""
+    """The suffixes of every format trimesh reads (``.stl``, ``.off``, ...), but
+    compressed archives."""
     import trimesh
 
-    return tuple(f".{f}" for f in trimesh.available_formats())
+    return tuple(
+        f".{f}"
+        for f in trimesh.available_formats()
+        if not any(part in _ARCHIVES for part in f.split("."))
+    )
 
 
 def read(path: Path, notes: list[str]) -> MeshData:
@@ -39,11 +47,20 @@ def read(path: Path, notes: list[str]) -> MeshData:
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as err:  # trimesh raises many types for malformed files
-        raise SceneError(f"{path}: cannot read as a mesh ({err})") from None
+        reason = " ".join(str(err).split()) or type(err).__name__  # one line
+        raise SceneError(
+            f"{path}: trimesh cannot read it as a mesh ({reason})"
+        ) from None
     faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
     if faces.size == 0:
         raise SceneError(f"{path}: no triangles")
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)[faces]
+    check_count(str(path), "triangles", len(faces), MAX_TRIANGLES)
+    points = np.asarray(mesh.vertices, dtype=np.float64)
+    if faces.min() < 0 or faces.max() >= len(points):
+        raise SceneError(
+            f"{path}: a face refers to a vertex outside 0..{len(points) - 1}"
+        )
+    vertices = points[faces]
     visual = getattr(mesh, "visual", None)
     kind = getattr(visual, "kind", None)
     if kind == "face":

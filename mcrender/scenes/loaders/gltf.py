@@ -18,14 +18,18 @@ from __future__ import annotations
 import base64
 import json
 import struct
-import urllib.parse
 from pathlib import Path
 
 import numpy as np
 
 from mcrender.scenes.base import SceneError
-from mcrender.scenes.loaders.common import read_bytes
-from mcrender.scenes.tables import MeshData, normalize_rows
+from mcrender.scenes.loaders.common import MAX_VERTICES, local_file, read_bytes
+from mcrender.scenes.tables import (
+    MAX_TRIANGLES,
+    MeshData,
+    check_count,
+    normalize_rows,
+)
 
 __all__ = ["read", "triangle_indices"]
 
@@ -84,6 +88,8 @@ def _gltf_document(path: Path) -> tuple[dict, bytes | None]:
         doc = json.loads(text.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise SceneError(f"{path}: invalid glTF JSON ({err})") from None
+    except RecursionError:
+        raise SceneError(f"{path}: invalid glTF JSON (nested too deeply)") from None
     if not isinstance(doc, dict):
         raise SceneError(f"{path}: invalid glTF JSON (not an object)")
     version = str(doc.get("asset", {}).get("version", ""))
@@ -100,30 +106,48 @@ def _gltf_document(path: Path) -> tuple[dict, bytes | None]:
     return doc, binary
 
 
+def _uri_file(path: Path, uri, what: str) -> Path | None:
+    """The local file a buffer or image ``uri`` names, None for a ``data:`` URI.
+
+    Raises:
+        SceneError: ``uri`` is not a string, or is absolute or leads outside the
+            folder of ``path`` (:func:`~mcrender.scenes.loaders.common.local_file`).
+    """
+    if not isinstance(uri, str):
+        raise SceneError(f"{path}: {what} must be a string, got {uri!r}")
+    if uri.startswith("data:"):
+        return None
+    return local_file(path, uri, what, uri=True)
+
+
 def _gltf_buffers(doc: dict, binary: bytes | None, path: Path) -> list[bytes]:
-    """The bytes of every buffer: the GLB BIN chunk, a data URI or a file beside."""
+    """The bytes of every buffer: the GLB BIN chunk, a data URI or a file beside.
+
+    Image URIs are checked too, though images are not read (textures are ignored):
+    a document that points outside its folder is refused whatever it points at.
+    """
+    for i, image in enumerate(doc.get("images", [])):
+        if "uri" in image:
+            _uri_file(path, image["uri"], f"image {i} uri")
     buffers = []
     for i, buf in enumerate(doc.get("buffers", [])):
-        uri = buf.get("uri")
-        if uri is None:
+        if "uri" not in buf:
             if binary is None:
                 raise SceneError(
                     f"{path}: buffer {i} has no uri and there is no GLB BIN"
                 )
             data = binary
-        elif uri.startswith("data:"):
+        elif (target := _uri_file(path, buf["uri"], f"buffer {i} uri")) is None:
             try:
-                data = base64.b64decode(uri.split(",", 1)[1])
+                data = base64.b64decode(buf["uri"].split(",", 1)[1])
             except (IndexError, ValueError):
                 raise SceneError(f"{path}: buffer {i} has a bad data URI") from None
+        elif target.is_file():
+            data = read_bytes(target)
         else:
-            target = path.parent / urllib.parse.unquote(uri)
-            try:
-                data = target.read_bytes()
-            except OSError:
-                raise SceneError(
-                    f"{path}: buffer {i} file {target} is missing or unreadable"
-                ) from None
+            raise SceneError(
+                f"{path}: buffer {i} file {target} is missing or unreadable"
+            )
         if len(data) < buf.get("byteLength", 0):
             raise SceneError(f"{path}: buffer {i} is shorter than its byteLength")
         buffers.append(data)
@@ -140,8 +164,10 @@ def _gltf_accessor(
         dtype = np.dtype("<" + _GL_COMPONENTS[acc["componentType"]])
         width = _GL_WIDTH[acc["type"]]
         count = int(acc["count"])
-    except (KeyError, IndexError, TypeError):
+    except (KeyError, IndexError, TypeError, ValueError):
         raise SceneError(f"{where} is missing or malformed") from None
+    if not 0 <= count <= MAX_VERTICES:
+        raise SceneError(f"{where}: count {count:,} is not in 0..{MAX_VERTICES:,}")
     if "sparse" in acc:
         raise SceneError(f"{where}: sparse accessors are not supported")
     if "bufferView" not in acc:
@@ -156,6 +182,8 @@ def _gltf_accessor(
         element = dtype.itemsize * width
         stride = view.get("byteStride") or element
         end = view.get("byteOffset", 0) + view.get("byteLength", 0)
+        if not (start >= 0 and stride > 0):
+            raise SceneError(f"{where}: negative byteOffset or byteStride")
         if count and (start + stride * (count - 1) + element > min(end, len(data))):
             raise SceneError(f"{where} reaches past the end of its bufferView")
         values = np.ndarray(
@@ -218,7 +246,9 @@ def read(path: Path, notes: list[str]) -> MeshData:
     """
     try:
         return _read_gltf_document(path, notes)
-    except (KeyError, IndexError, TypeError, AttributeError) as err:
+    except SceneError:
+        raise
+    except (KeyError, IndexError, TypeError, AttributeError, ValueError) as err:
         raise SceneError(
             f"{path}: malformed glTF ({type(err).__name__}: {err})"
         ) from None
@@ -240,19 +270,29 @@ def _read_gltf_document(path: Path, notes: list[str]) -> MeshData:
         children = {c for n in nodes for c in n.get("children", [])}
         roots = [i for i in range(len(nodes)) if i not in children]
     instances = []
-    stack = [(r, np.eye(4), 0) for r in reversed(roots)]
+    stack = [(r, np.eye(4)) for r in reversed(roots)]
+    reached: set[int] = set()
     while stack:
-        i, parent, depth = stack.pop()
-        if depth > len(nodes):
-            raise SceneError(f"{path}: the node hierarchy has a cycle")
+        i, parent = stack.pop()
+        if i in reached:
+            # The spec asks for disjoint trees; a cycle, or a shared node (whose
+            # instances could multiply exponentially), is refused.
+            raise SceneError(
+                f"{path}: node {i} is reached twice (the node hierarchy must be "
+                "disjoint trees: no cycles, no shared nodes)"
+            )
+        reached.add(i)
         node = nodes[i]
-        world = parent @ _node_matrix(node)
+        local = _node_matrix(node)
+        if not np.all(np.isfinite(local)):
+            raise SceneError(f"{path}: node {i} has a non-finite transform")
+        world = parent @ local
         if "mesh" in node:
             mesh_name = meshes[node["mesh"]].get("name")
             instances.append(
                 (node["mesh"], world, node.get("name") or mesh_name or f"node{i}")
             )
-        stack.extend((c, world, depth + 1) for c in reversed(node.get("children", [])))
+        stack.extend((c, world) for c in reversed(node.get("children", [])))
     if not nodes and meshes:
         instances = [
             (m, np.eye(4), meshes[m].get("name") or f"mesh{m}")
@@ -299,6 +339,7 @@ def _read_gltf_document(path: Path, notes: list[str]) -> MeshData:
     names: list[str] = []
     mat_names: list[str] = []
     skipped_modes = set()
+    n_triangles = 0
     for mesh_index, world, inst_name in instances:
         linear = world[:3, :3]
         mirror = np.linalg.det(linear) < 0.0
@@ -324,6 +365,8 @@ def _read_gltf_document(path: Path, notes: list[str]) -> MeshData:
             tri = triangle_indices(mode, idx.astype(np.int64))
             if len(tri) == 0:
                 continue
+            n_triangles += len(tri)
+            check_count(str(path), "triangles", n_triangles, MAX_TRIANGLES)
             if tri.min() < 0 or tri.max() >= len(pos):
                 raise SceneError(
                     f"{path}: mesh {mesh_index} primitive {p_index}: an index is out "

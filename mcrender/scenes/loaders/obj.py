@@ -17,8 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from mcrender.scenes.base import SceneError
-from mcrender.scenes.loaders.common import read_text
-from mcrender.scenes.tables import MeshData, normalize_rows
+from mcrender.scenes.loaders.common import MAX_VERTICES, local_file, read_text
+from mcrender.scenes.tables import (
+    MAX_TRIANGLES,
+    MeshData,
+    check_count,
+    normalize_rows,
+)
 
 __all__ = ["read"]
 
@@ -116,12 +121,16 @@ def _material_values(material: _Material, notes: list[str]):
 
 
 def _obj_index(token: str, count: int, where: str) -> int:
-    """0-based index of an OBJ index (1-based, or negative: from the end)."""
+    """0-based index of an OBJ index (1-based, or negative: from the end).
+
+    A positive index may refer to a vertex defined later (checked once the file is
+    read), but none beyond :data:`MAX_VERTICES`.
+    """
     try:
         i = int(token)
     except ValueError:
         raise SceneError(f"{where}: bad index {token!r}") from None
-    if i > 0:
+    if 0 < i <= MAX_VERTICES:
         return i - 1
     if i < 0 and count + i >= 0:
         return count + i
@@ -153,11 +162,15 @@ def read(path: Path, notes: list[str]) -> MeshData:
             if not all(math.isfinite(c) for c in xyz):
                 raise SceneError(f"{where}: NaN or infinite vertex coordinate {xyz}")
             positions.append(xyz)
+            check_count(str(path), "vertices", len(positions), MAX_VERTICES)
         elif key == "vn":
             normals.append(_floats(tokens[1:], where, "normal 'vn'", 3))
+            check_count(str(path), "normals", len(normals), MAX_VERTICES)
         elif key in ("f", "fo"):
             if len(tokens) < 4:
                 raise SceneError(f"{where}: a face needs at least 3 vertices")
+            n_tri = len(corners) + len(tokens) - 3
+            check_count(str(path), "triangles", n_tri, MAX_TRIANGLES)
             vs, ns = [], []
             for corner in tokens[1:]:
                 parts = corner.split("/")
@@ -197,11 +210,12 @@ def read(path: Path, notes: list[str]) -> MeshData:
     library: dict[str, _Material] = {}
     lib_files: list[Path] = []
     for number, spec in libraries:
-        candidate = path.parent / spec
+        where = f"line {number}: material library"
+        candidate = local_file(path, spec, where, uri=False)
         files = (
             [candidate]
             if candidate.is_file()
-            else [path.parent / s for s in spec.split()]
+            else [local_file(path, s, where, uri=False) for s in spec.split()]
         )
         for f in files:
             if not f.is_file():

@@ -20,8 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from mcrender.scenes.base import SceneError
-from mcrender.scenes.loaders.common import read_bytes
-from mcrender.scenes.tables import MeshData, normalize_rows
+from mcrender.scenes.loaders.common import MAX_VERTICES, read_bytes
+from mcrender.scenes.tables import (
+    MAX_TRIANGLES,
+    MeshData,
+    check_count,
+    normalize_rows,
+)
 
 __all__ = ["read"]
 
@@ -69,7 +74,10 @@ def _ply_header(data: bytes, path: Path):
             if tokens[0] == "format":
                 fmt = tokens[1]
             elif tokens[0] == "element":
-                elements.append((tokens[1], int(tokens[2]), []))
+                count = int(tokens[2])
+                if count < 0:
+                    raise ValueError
+                elements.append((tokens[1], count, []))
             elif tokens[0] == "property" and tokens[1] == "list":
                 elements[-1][2].append(
                     _PlyProperty(
@@ -88,7 +96,26 @@ def _ply_header(data: bytes, path: Path):
             raise SceneError(f"{path}: bad PLY header line {line!r}") from None
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise SceneError(f"{path}: unsupported PLY format {fmt!r}")
+    for name, count, _ in elements:
+        if name == "vertex":
+            check_count(str(path), "vertices", count, MAX_VERTICES)
+        elif name == "face":  # every face is at least one triangle
+            check_count(str(path), "faces", count, MAX_TRIANGLES)
     return fmt, elements, body
+
+
+def _rows_fit(elements, available: int, size, path: Path) -> None:
+    """Refuse, before anything is allocated or looped over, row counts that the data
+    cannot hold: each row takes at least ``size(property)`` of the ``available``
+    units (bytes or tokens) per property."""
+    need = 0
+    for name, count, props in elements:
+        need += count * sum(size(p) for p in props)
+        if need > available:
+            raise SceneError(
+                f"{path}: PLY data ends early: the header declares {count:,} "
+                f"{name!r} rows, more than the data holds"
+            )
 
 
 def _element(columns: dict[str, list], props: list[_PlyProperty]) -> dict:
@@ -104,6 +131,7 @@ def _element(columns: dict[str, list], props: list[_PlyProperty]) -> dict:
 def _ply_ascii(text: bytes, elements, path: Path) -> dict[str, dict]:
     """{element: {property: values}} of an ascii body (lists: one array a row)."""
     tokens = text.split()
+    _rows_fit(elements, len(tokens), lambda p: 1, path)
     pos = 0
     out: dict[str, dict] = {}
     try:
@@ -139,6 +167,12 @@ def _ply_ascii(text: bytes, elements, path: Path) -> dict[str, dict]:
 def _ply_binary(data: bytes, offset: int, elements, endian: str, path: Path):
     """{element: {property: values}} of a binary body, read from ``offset``."""
     out: dict[str, dict] = {}
+    _rows_fit(
+        elements,
+        len(data) - offset,
+        lambda p: (p.dtype if p.count_dtype is None else p.count_dtype).itemsize,
+        path,
+    )
 
     def short():
         return SceneError(f"{path}: PLY data ends early (truncated file?)")
@@ -245,6 +279,7 @@ def read(path: Path, notes: list[str]) -> MeshData:
         m = lists.shape[1]
         if m < 3:
             raise SceneError(f"{path}: faces need at least 3 vertices, got {m}")
+        check_count(str(path), "triangles", len(lists) * (m - 2), MAX_TRIANGLES)
         lists = lists.astype(np.int64)
         tri = np.stack(
             [
@@ -255,6 +290,8 @@ def read(path: Path, notes: list[str]) -> MeshData:
         ).reshape(-1, 3)
         face_of = np.repeat(np.arange(len(lists)), m - 2)
     else:
+        n_tri = sum(max(len(poly) - 2, 0) for poly in lists)
+        check_count(str(path), "triangles", n_tri, MAX_TRIANGLES)
         rows, owners = [], []
         for f, poly in enumerate(lists):
             poly = np.asarray(poly).astype(np.int64)
