@@ -100,6 +100,10 @@ def _parser() -> argparse.ArgumentParser:
         default=Path("image.exr"),
         help="output EXR file (default: image.exr)",
     )
+    render.add_argument(
+        "--camera", type=Path, default=None, metavar="FILE",
+        help="camera.json to render with (default: the camera.json beside the scene)",
+    )  # fmt: skip
     render.add_argument("--seed", type=_seed, default=0)
     render.add_argument("--width", type=_positive_int, default=None)
     render.add_argument("--height", type=_positive_int, default=None)
@@ -271,10 +275,13 @@ def _render(args) -> int:
     if args.mis != "none" and not args.nee:
         raise _BadInput("--mis needs --nee")
     policy = _render_policy(args)
-    loaded = mesh.load(args.scene)
+    loaded = mesh.load(args.scene, camera=args.camera)
     cam = loaded.camera
     if cam is None:
-        raise _BadInput(f"{args.scene}: the scene has no camera (camera.json)")
+        raise _BadInput(
+            f"{args.scene}: the scene has no camera (no camera.json beside it; "
+            "give one with --camera FILE)"
+        )
     if args.width or args.height:
         cam = cam.with_resolution(args.width or cam.width, args.height or cam.height)
     if args.nee and not bool(loaded.scene.light_pmf.sum() > 0):

@@ -31,12 +31,31 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender.scenes.base import SceneError
+from mcrender.scenes.tables import MAX_COORDINATE
 from mcrender.types import Ray
 
-__all__ = ["Camera", "ray"]
+__all__ = ["Camera", "ray", "RENDER_BYTES_PER_PIXEL", "MAX_RENDER_BYTES"]
+
+#: Host memory a render holds per pixel at its peak, in bytes (an estimate from
+#: ``render.render`` and ``stats.harness.run``): the harness's float64 statistics of
+#: a pixel -- 7 moment fields of the 4 channels of the estimate, of rays and of path
+#: length, and the roulette fraction, 344 bytes -- live up to three times while
+#: chunks are merged and blocks concatenated, beside their float32 device sums (at
+#: few samples per pixel a chunk spans most pixels); the query rays, the image's
+#: mean, variance and standard error and the EXR and PNG channels add the rest.
+#: Measured: about 1.7 KB a pixel at 2 samples per pixel (the peak resident memory
+#: of a 768 x 768 render of the Cornell box, less that of a 128 x 128 one).
+RENDER_BYTES_PER_PIXEL = 2048
+
+#: The largest render a camera may ask for, in bytes of host memory: at
+#: :data:`RENDER_BYTES_PER_PIXEL`, 4.2 million pixels (2048 x 2048).  A larger
+#: resolution is refused when the camera is made, before anything is allocated.
+MAX_RENDER_BYTES = 8 * 2**30
 
 
 def _vec3(name: str, value) -> tuple[float, float, float]:
+    """3 finite numbers of magnitude at most ``MAX_COORDINATE`` (the scenes' bound:
+    the float32 intersection test overflows beyond), as floats."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -45,10 +64,15 @@ def _vec3(name: str, value) -> tuple[float, float, float]:
         raise SceneError(f"{name} must be 3 numbers, got {value!r}")
     if not np.all(np.isfinite(arr)):
         raise SceneError(f"{name} must be finite, got {value!r}")
+    if np.abs(arr).max() > MAX_COORDINATE:
+        raise SceneError(
+            f"{name} must not exceed {MAX_COORDINATE:g} in magnitude, got {value!r}"
+        )
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
 def _positive_int(name: str, value) -> int:
+    """``value`` if it is an integer >= 1 (not a bool, not a float)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise SceneError(f"{name} must be a positive integer, got {value!r}")
     if value <= 0:
@@ -69,9 +93,10 @@ class Camera:
         height: image height in pixels.
 
     Raises:
-        SceneError: a non-finite or mis-shaped vector, fov outside (0, 180), a
-            resolution that is not a positive integer, ``target == origin`` or ``up``
-            parallel to the viewing direction.
+        SceneError: a non-finite, mis-shaped or too large vector, fov outside
+            (0, 180), a resolution that is not a positive integer or whose render
+            would need more than :data:`MAX_RENDER_BYTES`, ``target == origin`` or
+            ``up`` parallel to the viewing direction.
     """
 
     origin: tuple[float, float, float]
@@ -93,6 +118,14 @@ class Camera:
             raise SceneError(f"fov_y_deg must lie in (0, 180) degrees, got {fov!r}")
         width = _positive_int("width", self.width)
         height = _positive_int("height", self.height)
+        need = width * height * RENDER_BYTES_PER_PIXEL
+        if need > MAX_RENDER_BYTES:
+            raise SceneError(
+                f"resolution {width}x{height} ({width * height:,} pixels) would need "
+                f"about {need / 2**30:,.1f} GiB of memory for the render's per-pixel "
+                f"statistics ({RENDER_BYTES_PER_PIXEL} bytes a pixel), more than the "
+                f"{MAX_RENDER_BYTES / 2**30:g} GiB allowed"
+            )
         forward = np.subtract(target, origin)
         if np.linalg.norm(forward) <= 1e-12 * max(1.0, np.abs(origin).max()):
             raise SceneError(f"target must differ from origin, both are {origin}")

@@ -41,7 +41,7 @@ import numpy as np
 
 from mcrender.scenes.base import SceneError
 from mcrender.scenes.camera import Camera
-from mcrender.scenes.loaders import SUPPORTED_SUFFIXES, reader_for
+from mcrender.scenes.loaders import SUPPORTED_SUFFIXES, reader_for, readers
 from mcrender.scenes.tables import (
     LUMINANCE_WEIGHTS,
     PARALLELOGRAM_TOL,
@@ -68,9 +68,12 @@ __all__ = [
     "PARALLELOGRAM_TOL",
     "SUPPORTED_SUFFIXES",
     "SCENE_FILE_NAMES",
+    "CAMERA_FILE_NAME",
+    "find_scene_file",
 ]
 
-#: Files a scene directory is searched for, in this order.
+#: Files a scene directory is searched for first, in this order.  Without any of
+#: them, a directory's only mesh file is its scene (:func:`find_scene_file`).
 SCENE_FILE_NAMES = (
     "scene.obj",
     "scene.ply",
@@ -78,6 +81,9 @@ SCENE_FILE_NAMES = (
     "scene.gltf",
     "cornell_box.obj",
 )
+
+#: The camera file looked for beside a scene.
+CAMERA_FILE_NAME = "camera.json"
 
 _FACE_NORMALS = ("file", "winding")
 
@@ -91,7 +97,8 @@ class LoadedScene(NamedTuple):
 
     Attributes:
         scene: the triangles and their sampling tables.
-        camera: the scene directory's ``camera.json``, or None.
+        camera: the camera given to :func:`load`, else the ``camera.json`` in the
+            scene's folder, else None.
         name: built-in name, directory name or file stem.
         source: the file the triangles were read from.
         dropped_degenerate: number of zero-area triangles left out.
@@ -108,7 +115,7 @@ class LoadedScene(NamedTuple):
     material_names: tuple[str, ...]
 
 
-# --- loading ----------------------------------------------------------------------
+# --- discovery --------------------------------------------------------------------
 
 
 def _scenes_root():
@@ -128,34 +135,82 @@ def builtin_scenes() -> tuple[str, ...]:
     return tuple(sorted(names))
 
 
+def find_scene_file(directory: Path) -> Path:
+    """The mesh file of a scene directory.
+
+    The first of :data:`SCENE_FILE_NAMES` present; else the one file named
+    ``scene.*`` in a format :func:`load` reads; else the directory's only file in
+    such a format, whatever its name (MTL libraries, glTF buffers, ``camera.json``
+    and other files are not candidates).
+
+    Raises:
+        SceneError: no candidate, or several and none named ``scene.*`` (the message
+            lists them).
+    """
+    for name in SCENE_FILE_NAMES:
+        if (directory / name).is_file():
+            return directory / name
+    formats = readers()
+    candidates = sorted(
+        f for f in directory.iterdir() if f.suffix.lower() in formats and f.is_file()
+    )
+    named = [f for f in candidates if f.stem.lower() == "scene"]
+    if len(named) == 1:
+        return named[0]
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        raise SceneError(
+            f"{directory}: directory holds no scene file (looked for "
+            f"{', '.join(SCENE_FILE_NAMES)}, or a single file of a supported "
+            f"format: {', '.join(sorted(formats))})"
+        )
+    raise SceneError(
+        f"{directory}: directory holds {len(candidates)} mesh files "
+        f"({', '.join(f.name for f in candidates)}) and none of "
+        f"{', '.join(SCENE_FILE_NAMES)}: give the file to load, or name it "
+        "scene.<suffix>"
+    )
+
+
+# --- loading ----------------------------------------------------------------------
+
+
 def load(
     path_or_name,
     *,
     face_normals: str = "file",
     require_emitter: bool = False,
+    camera=None,
 ) -> LoadedScene:
     """Read a triangle scene: a built-in name, a scene directory or a mesh file.
 
     A ``str`` naming a built-in scene (:func:`builtin_scenes`, e.g. ``"cornell-box"``)
-    loads it from the package data; anything else is a path.  A directory is searched
-    for :data:`SCENE_FILE_NAMES` and its ``camera.json`` (if any) becomes
-    ``LoadedScene.camera``; a file is read by its suffix (:data:`SUPPORTED_SUFFIXES`)
-    and has no camera.  Formats and conventions: see the module docstring.
+    loads it from the package data; anything else is a path.  A directory's mesh
+    file is found by :func:`find_scene_file`; a file is read by its suffix
+    (:data:`SUPPORTED_SUFFIXES` with their materials, other formats through
+    trimesh).  The camera is ``camera`` where given, else the ``camera.json`` in the
+    scene's folder (the directory, or the folder holding the file), else None.
+    Formats and conventions: see the module docstring and :mod:`.loaders`.
 
     Args:
         path_or_name: built-in name, directory or file.
         face_normals: ``"file"`` orients triangles by the file's normals where present,
             ``"winding"`` by the vertex order only.
         require_emitter: raise when nothing emits.
+        camera: a ``camera.json`` path (or a :class:`Camera`) that overrides the
+            scene's own.
 
     Returns:
         :class:`LoadedScene`.
 
     Raises:
-        SceneError: (one message naming the file) missing or unreadable file,
-            unsupported format, malformed content, no triangles, NaN or infinite
-            coordinates, a material without albedo, albedo outside [0, 1], negative
-            emission, or no emitter where one is required.
+        SceneError: (one line naming the file) missing or unreadable file, too large
+            a file or too many triangles, unsupported format, a directory without
+            one clear scene file, malformed content, a reference outside the
+            scene's folder, no triangles, NaN, infinite or too large coordinates,
+            a material without albedo, albedo outside [0, 1], negative emission, no
+            emitter where one is required, or a bad camera file.
 
     Warns:
         SceneWarning: degenerate triangles were dropped (file and count), or textures
@@ -165,12 +220,15 @@ def load(
         raise SceneError(
             f"face_normals must be one of {_FACE_NORMALS}, got {face_normals!r}"
         )
+    if camera is not None and not isinstance(camera, Camera):
+        camera = Camera.from_json(Path(camera).expanduser())
     notes: list[str] = []
     if isinstance(path_or_name, str) and path_or_name in builtin_scenes():
         with resources.as_file(_scenes_root() / path_or_name) as directory:
             result = _load_path(
-                Path(directory), path_or_name, face_normals, require_emitter, notes
-            )
+                Path(directory), path_or_name, face_normals, require_emitter, notes,
+                camera,
+            )  # fmt: skip
     else:
         path = Path(path_or_name).expanduser()
         if not path.exists():
@@ -182,7 +240,9 @@ def load(
             ):
                 hint = f" (built-in scenes: {', '.join(builtin_scenes()) or 'none'})"
             raise SceneError(f"{path}: no such file or directory{hint}")
-        result = _load_path(path, None, face_normals, require_emitter, notes)
+        result = _load_path(
+            path, None, face_normals, require_emitter, notes, camera
+        )
     for note in notes:
         warnings.warn(note, SceneWarning, stacklevel=2)
     return result
@@ -194,33 +254,31 @@ def _load_path(
     face_normals: str,
     require_emitter: bool,
     notes: list[str],
+    camera: Camera | None,
 ) -> LoadedScene:
-    """:func:`load` of a path that exists (``name``: the built-in's, or None)."""
-    camera = None
+    """:func:`load` of a path that exists (``name``: the built-in's, or None;
+    ``camera``: the one given, or None to look for the scene's own)."""
     if path.is_dir():
-        scene_file = next(
-            (path / f for f in SCENE_FILE_NAMES if (path / f).is_file()), None
-        )
-        if scene_file is None:
-            raise SceneError(
-                f"{path}: directory holds no scene file (looked for "
-                f"{', '.join(SCENE_FILE_NAMES)})"
-            )
-        if (path / "camera.json").is_file():
-            camera = Camera.from_json(path / "camera.json")
+        scene_file = find_scene_file(path)
         name = name or path.name
     else:
         scene_file = path
         name = name or path.stem
+    camera_file = scene_file.parent / CAMERA_FILE_NAME
+    if camera is None and camera_file.is_file():
+        camera = Camera.from_json(camera_file)
 
     read = reader_for(scene_file)
     where = str(scene_file)
-    tris = read(scene_file, notes)
-    validate(tris, where)
-
-    ref = tris.normals if face_normals == "file" else None
-    vertices = orient(tris.vertices, ref)
-    bad = is_degenerate(vertices)
+    # Hostile numbers overflow or turn NaN on their way (huge coordinates, zero
+    # normals); validate() refuses what results, so numpy's warnings would only
+    # repeat it as noise.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        tris = read(scene_file, notes)
+        validate(tris, where)
+        ref = tris.normals if face_normals == "file" else None
+        vertices = orient(tris.vertices, ref)
+        bad = is_degenerate(vertices)
     dropped = int(bad.sum())
     if dropped:
         if dropped == len(vertices):
@@ -248,5 +306,3 @@ def _load_path(
         triangle_names=tuple(tris.names[i] for i in idx),
         material_names=tuple(tris.materials[i] for i in idx),
     )
-
-

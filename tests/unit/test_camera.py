@@ -157,6 +157,16 @@ def _doc():
         (lambda d: d.update(resolution_wh=[True, 1]), r"resolution_wh\[0\]"),
         (lambda d: d.update(resolution_wh=128), r"resolution_wh must be \[width"),
         (lambda d: d.update(model="orthographic"), "model must be 'pinhole'"),
+        (lambda d: d.update(resolution_wh=[-4, 4]), r"resolution_wh\[0\]"),
+        (lambda d: d.update(resolution_wh=["64", 64]), r"resolution_wh\[0\]"),
+        (lambda d: d.update(resolution_wh=[64, None]), r"resolution_wh\[1\]"),
+        (lambda d: d.update(resolution_wh=[64, 64, 1]), r"resolution_wh must be"),
+        (lambda d: d.update(fov_y_deg=float("nan")), r"fov_y_deg must lie in"),
+        (lambda d: d.update(fov_y_deg=float("inf")), r"fov_y_deg must lie in"),
+        (lambda d: d.update(fov_y_deg=-30), r"fov_y_deg must lie in"),
+        (lambda d: d.update(fov_y_deg=None), "fov_y_deg must be a number"),
+        (lambda d: d.update(origin=[0, 0, 1e13]), "origin must not exceed"),
+        (lambda d: d.update(origin=[0, 0, float("inf")]), "origin must be finite"),
     ],
 )
 def test_from_json_errors_name_file_and_key(tmp_path, edit, message):
@@ -183,3 +193,30 @@ def test_constructor_validates():
         _cornell(width=0)
     with pytest.raises(SceneError, match="height must be a positive integer"):
         _cornell().with_resolution(4, -1)
+
+
+@pytest.mark.parametrize(
+    "width, height",
+    [(100_000, 100_000), (3840, 2160), (2**31, 1), (1, 10**12)],
+)
+def test_a_resolution_whose_render_would_not_fit_is_refused(tmp_path, width, height):
+    """The estimate (RENDER_BYTES_PER_PIXEL) against MAX_RENDER_BYTES, with the
+    figure in the message, from camera.json and from with_resolution alike."""
+    need = width * height * cam_mod.RENDER_BYTES_PER_PIXEL / 2**30
+    message = rf"{width}x{height} .* about {need:,.1f} GiB .* more than the 8 GiB"
+    doc = _doc()
+    doc["resolution_wh"] = [width, height]
+    path = tmp_path / "camera.json"
+    path.write_text(json.dumps(doc))
+    named = re.escape(str(path)) + ": resolution "
+    with pytest.raises(SceneError, match=named + message):
+        Camera.from_json(path)
+    with pytest.raises(SceneError, match=message):
+        _cornell().with_resolution(width, height)
+
+
+def test_the_largest_allowed_resolution_is_accepted():
+    side = math.isqrt(cam_mod.MAX_RENDER_BYTES // cam_mod.RENDER_BYTES_PER_PIXEL)
+    assert _cornell().with_resolution(side, side).num_pixels == side * side
+    with pytest.raises(SceneError, match="GiB"):
+        _cornell().with_resolution(side + 1, side + 1)

@@ -152,3 +152,136 @@ def test_render_shadow_roulette_errors_exit_2(tmp_path, capsys, extra, words):
     err = capsys.readouterr().err.strip()
     assert words in err and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+# --- render: scene discovery, --camera and bad scene input ---------------------------
+
+MTL = "newmtl white\nKd 0.5 0.5 0.5\nnewmtl lamp\nKd 0.5 0.5 0.5\nKe 4 4 4\n"
+# A floor and, facing it, a lamp.
+OBJ = """mtllib lights.mtl
+usemtl white
+v -1 0 -1
+v 1 0 -1
+v 1 0 1
+v -1 0 1
+f 1 4 3 2
+usemtl lamp
+v -0.5 1 -0.5
+v 0.5 1 -0.5
+v 0.5 1 0.5
+v -0.5 1 0.5
+f 5 6 7 8
+"""
+CAMERA = {
+    "origin": [0, 0.5, 3],
+    "target": [0, 0.5, 0],
+    "up": [0, 1, 0],
+    "fov_y_deg": 40,
+    "resolution_wh": [4, 3],
+}
+
+
+def _scene_folder(tmp_path, camera=True):
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    (folder / "lights.mtl").write_text(MTL)
+    (folder / "multi_light.obj").write_text(OBJ)
+    if camera:
+        (folder / "camera.json").write_text(json.dumps(CAMERA))
+    return folder
+
+
+def _render_fails(argv, out, capsys, *words):
+    """exit 2, one line on stderr holding ``words``, no traceback, nothing written."""
+    assert cli.main(["render", *argv, "--spp", "1", "-o", str(out), "-q"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("mcrender: error: ")
+    assert "Traceback" not in captured.err + captured.out
+    for word in words:
+        assert word in err
+    assert not out.exists() and not out.with_suffix(".png").exists()
+
+
+def test_render_finds_the_mesh_and_camera_of_a_folder_or_beside_a_file(
+    tmp_path, capsys
+):
+    folder = _scene_folder(tmp_path)
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**CAMERA, "resolution_wh": [2, 2]}))
+    for i, (scene, extra, size) in enumerate(
+        [
+            (folder, [], "4x3"),
+            (folder / "multi_light.obj", [], "4x3"),
+            (folder, ["--camera", str(other)], "2x2"),
+        ]
+    ):
+        out = tmp_path / f"image{i}.exr"
+        argv = ["render", str(scene), "--spp", "2", "-o", str(out), "-q", *extra]
+        assert cli.main(argv) == 0
+        assert out.exists() and f"{size}, 2 spp" in capsys.readouterr().out
+
+
+def test_render_gltf_with_a_buffer_outside_its_folder_exits_2(tmp_path, capsys):
+    (tmp_path / "secret.bin").write_bytes(b"\0" * 36)
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    doc = {
+        "asset": {"version": "2.0"},
+        "buffers": [{"uri": "../secret.bin", "byteLength": 36}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "nodes": [{"mesh": 0}],
+    }
+    scene = folder / "that.gltf"
+    scene.write_text(json.dumps(doc))
+    (folder / "camera.json").write_text(json.dumps(CAMERA))
+    for uri in ("../secret.bin", "/etc/passwd"):
+        doc["buffers"][0]["uri"] = uri
+        scene.write_text(json.dumps(doc))
+        _render_fails([str(scene)], tmp_path / "x.exr", capsys, str(scene), repr(uri))
+
+
+@pytest.mark.parametrize(
+    "case, words",
+    [
+        ("no camera", ["has no camera", "--camera FILE"]),
+        ("missing --camera", ["nope.json: camera file not found"]),
+        ("broken --camera", ["bad.json: invalid JSON"]),
+        ("huge resolution", ["resolution 100000x100000", "GiB"]),
+        ("zero resolution", ["resolution_wh[0] (width) must be a positive integer"]),
+        ("NaN fov", ["fov_y_deg must lie in (0, 180)"]),
+        ("--width too large", ["resolution 90000x90000", "GiB"]),
+        ("several meshes", ["2 mesh files (a.obj, multi_light.obj)"]),
+        ("empty mesh", ["multi_light.obj: no triangles"]),
+        ("NaN vertex", ["multi_light.obj: line 4: NaN or infinite"]),
+        ("no emitter", ["next-event estimation needs an emitter"]),
+    ],
+)
+def test_render_bad_scene_input_exits_2(tmp_path, capsys, case, words):
+    folder = _scene_folder(tmp_path, camera=case != "no camera")
+    argv = [str(folder)]
+    camera = folder / "camera.json"
+    if case == "missing --camera":
+        argv += ["--camera", str(tmp_path / "nope.json")]
+    elif case == "broken --camera":
+        (tmp_path / "bad.json").write_text("{")
+        argv += ["--camera", str(tmp_path / "bad.json")]
+    elif case == "huge resolution":
+        camera.write_text(json.dumps({**CAMERA, "resolution_wh": [100000, 100000]}))
+    elif case == "zero resolution":
+        camera.write_text(json.dumps({**CAMERA, "resolution_wh": [0, 3]}))
+    elif case == "NaN fov":
+        camera.write_text(json.dumps({**CAMERA, "fov_y_deg": float("nan")}))
+    elif case == "--width too large":
+        argv += ["--width", "90000", "--height", "90000"]
+    elif case == "several meshes":
+        (folder / "a.obj").write_text(OBJ)
+    elif case == "empty mesh":
+        (folder / "multi_light.obj").write_text("")
+    elif case == "NaN vertex":
+        nan = OBJ.replace("v 1 0 -1", "v 1 nan -1")
+        (folder / "multi_light.obj").write_text(nan)
+    elif case == "no emitter":
+        dark = OBJ.replace("usemtl lamp", "usemtl white")
+        (folder / "multi_light.obj").write_text(dark)
+    _render_fails(argv, tmp_path / "image.exr", capsys, *words)

@@ -120,7 +120,8 @@ def test_cornell_box_from_directory_file_and_winding_agree(cornell):
     ):
         for a, b in zip(cornell.scene, other.scene, strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert mesh.load(SHARED / "cornell_box.obj").camera is None
+    # A scene given as a file has the camera.json beside it, as its folder does.
+    assert mesh.load(SHARED / "cornell_box.obj").camera == cornell.camera
     assert mesh.load(SHARED).camera == cornell.camera
 
 
@@ -965,3 +966,66 @@ def test_too_many_triangles_are_refused(tmp_path, monkeypatch):
     path = _write(tmp_path, "two.ply", PLY_ASCII)
     with pytest.raises(SceneError, match=_named(path) + ": 3 triangles, more than"):
         mesh.load(path)
+
+
+# --- scene discovery and the camera ----------------------------------------------
+
+def _camera_file(folder, name="camera.json", **edits):
+    """The Cornell box's camera.json at 8 x 6 pixels, with ``edits``."""
+    doc = json.loads((SHARED / "camera.json").read_text())
+    return _write(folder, name, json.dumps({**doc, "resolution_wh": [8, 6], **edits}))
+
+
+def test_a_scene_file_has_the_camera_beside_it(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "multi_light.obj", OBJ)
+    assert mesh.load(path).camera is None
+    _camera_file(tmp_path)
+    assert mesh.load(path).camera == Camera.from_json(tmp_path / "camera.json")
+
+
+def test_a_folder_with_one_mesh_file_of_any_name_loads(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    _write(tmp_path, "multi_light.obj", OBJ)
+    _camera_file(tmp_path)
+    _write(tmp_path, "README.md", "notes")
+    loaded = mesh.load(tmp_path)
+    assert loaded.source == str(tmp_path / "multi_light.obj")
+    assert loaded.name == tmp_path.name and loaded.camera.width == 8
+    # Without camera.json it loads too, with no camera.
+    (tmp_path / "camera.json").unlink()
+    assert mesh.load(tmp_path).camera is None
+
+
+def test_a_folder_with_several_mesh_files_lists_them(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    _write(tmp_path, "a.obj", OBJ)
+    _write(tmp_path, "b.ply", PLY_ASCII)
+    listed = r": directory holds 2 mesh files \(a.obj, b.ply\)"
+    with pytest.raises(SceneError, match=_named(tmp_path) + listed):
+        mesh.load(tmp_path)
+    # One of them named scene.* decides.
+    _write(tmp_path, "scene.ply", PLY_ASCII)
+    assert mesh.load(tmp_path).source == str(tmp_path / "scene.ply")
+
+
+def test_a_folder_without_mesh_files(tmp_path):
+    _camera_file(tmp_path)
+    with pytest.raises(SceneError, match=_named(tmp_path) + ": directory holds no"):
+        mesh.load(tmp_path)
+
+
+def test_camera_argument_overrides_the_scene_camera(tmp_path):
+    _write(tmp_path, "scene.mtl", MTL)
+    path = _write(tmp_path, "scene.obj", OBJ)
+    _write(tmp_path, "camera.json", "{broken")  # not read when one is given
+    other = _camera_file(tmp_path, "other.json", resolution_wh=[4, 2])
+    for scene in (path, tmp_path):
+        assert mesh.load(scene, camera=other).camera.width == 4
+    assert mesh.load("cornell-box", camera=other).camera.height == 2
+    broken = _named(tmp_path / "camera.json")
+    with pytest.raises(SceneError, match=broken + ": invalid"):
+        mesh.load(path)
+    missing = tmp_path / "nope.json"
+    with pytest.raises(SceneError, match=_named(missing) + ": camera file not found"):
+        mesh.load(path, camera=missing)
