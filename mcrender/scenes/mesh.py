@@ -5,6 +5,12 @@ Host side only: numpy, no tracing.  :func:`load` reads a built-in scene
 :class:`LoadedScene`: the :class:`~mcrender.scenes.triangles.TriangleScene` pytree,
 its camera, and the names of its objects and materials.
 
+Discovery: a directory's mesh file is the first of :data:`SCENE_FILE_NAMES`, else
+its one ``scene.*`` file, else its only file in a format :func:`load` reads, whatever
+its name (:func:`find_scene_file`; several candidates are an error that lists them).
+The camera is the ``camera.json`` in the scene's folder -- the directory, or the
+folder of a scene given as a file -- unless :func:`load` is given one.
+
 Where things live:
 
 * :mod:`mcrender.scenes.loaders` -- one reader per format (OBJ + MTL, PLY, glTF 2.0,
