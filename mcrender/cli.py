@@ -181,7 +181,38 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument("--alpha", type=float, default=1e-3)
     compare.add_argument("--correction", choices=("holm", "bh"), default="holm")
     compare.add_argument("--out", "-o", type=Path, default=Path("runs/compare"))
+    sub.add_parser(
+        "plugins",
+        help="list the registered estimators, termination policies and studies",
+        description="Every plugin a config or `mcrender render` can name (the "
+        "package's and those installed through entry points), with the keys it "
+        "declares: domain, default and meaning.",
+    )
     return parser
+
+
+def _plugins(args) -> int:
+    from mcrender import schema, studies
+    from mcrender.plugins import ESTIMATORS, TERMINATION
+
+    def fields(settings):
+        return [(f.name, f) for f in schema.settings_fields(settings)]
+
+    kinds = (
+        ("estimators", "estimator", ESTIMATORS, lambda c: c.documented_settings()),
+        ("termination policies", "termination", TERMINATION, fields),
+        ("studies", "[plot] kind", studies.STUDIES, lambda c: fields(c.Settings)),
+    )
+    for title, key, registry, settings in kinds:
+        print(f"{title} ({key} = NAME):")
+        for name, cls in registry.items():
+            print(f"  {name}: {cls.summary}")
+            for config_key, f in settings(cls):
+                default = "" if schema.is_required(f) else f" = {f.default!r}"
+                print(f"      {config_key}{default}: {f.metadata['help']} "
+                      f"({f.metadata['domain'].describe()})")  # fmt: skip
+        print()
+    return 0
 
 
 #: ``mcrender render``'s defaults where they differ from a config's: NEE on, and
@@ -211,7 +242,8 @@ def _plugin_arguments(parser) -> None:
 
 
 def _render_plugins(args):
-    """(estimator settings, policy settings) from the flags; _BadInput names the flag."""
+    """(estimator settings, policy settings) from the flags (_BadInput names the
+    flag)."""
     from mcrender.plugins import ESTIMATORS, TERMINATION
 
     try:
@@ -509,6 +541,8 @@ def main(argv: list[str] | None = None) -> int:
             return _compare(args)
         if args.command == "calibrate":
             return _calibrate(args)
+        if args.command == "plugins":
+            return _plugins(args)
     except _BadInput as err:
         print(f"mcrender: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

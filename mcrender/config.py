@@ -52,8 +52,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from mcrender import schema
 from mcrender.estimators.base import EstimatorConfig
 from mcrender.plugins import ESTIMATORS, TERMINATION
+from mcrender.scenes import analytic, mesh
 from mcrender.schema import Checker, ConfigError
 from mcrender.termination import PolicyConfig
 
@@ -92,14 +94,10 @@ class SceneConfig:
 
     def load(self):
         """A mesh scene as loaded (scene, camera, ...); SceneError names the file."""
-        from mcrender.scenes import mesh
-
         return mesh.load(self.path)
 
     def build(self):
         """The scene pytree (raises SceneError for values outside their domain)."""
-        from mcrender.scenes import analytic
-
         if self.is_mesh:
             return self.load().scene
         albedo = self.albedo[0] if len(self.albedo) == 1 else self.albedo
@@ -157,8 +155,6 @@ class EstimatorEntry:
 
     def to_table(self) -> dict:
         """The ``[[estimators]]`` entry of this one configuration."""
-        from mcrender import schema
-
         return {
             "estimator": self.estimator.name,
             **self.estimator.to_table(),
@@ -262,8 +258,6 @@ def _scene_table(c: Checker, raw, key: str) -> list[SceneConfig]:
 
 
 def mesh_table(c: Checker, table: dict, key: str) -> SceneConfig:
-    from mcrender.scenes import mesh
-
     c.keys(table, _MESH_KEYS, key)
     if "path" not in table:
         c.fail(f"{key}.path", "missing (a built-in scene name or a scene file/folder)")
@@ -373,8 +367,6 @@ def _entry(c: Checker, key, name, values, estimator_keys, policy_keys):
 
 
 def _policy(c: Checker, key, cls, values, own):
-    from mcrender import schema
-
     return schema.parse(cls, {k: v for k, v in values.items() if k in own}, c, key)
 
 

@@ -131,7 +131,8 @@ class Registry:
 
 
 ESTIMATORS = Registry(
-    "estimator", "mcrender.estimators", lambda: EstimatorConfig, lambda: ESTIMATOR_BUILTINS
+    "estimator", "mcrender.estimators", lambda: EstimatorConfig,
+    lambda: ESTIMATOR_BUILTINS,
 )
 TERMINATION = Registry(
     "termination policy", "mcrender.termination", lambda: PolicyConfig,

@@ -27,7 +27,7 @@ SCENE_COLUMNS = ("scene", "albedo", "area_fraction")
 class Row:
     """Measured figures of one configuration (luminance units)."""
 
-    # --- what was run ------------------------------------------------------------------
+    # --- what was run ---------------------------------------------------------------
     scene: str  # "furnace", "cap" or "mesh"
     albedo: float | str | None  # a number, "r/g/b", or None on triangle scenes
     area_fraction: float | None
@@ -35,7 +35,7 @@ class Row:
     entry: EstimatorEntry
     label: str  # scene label + entry label
     variant: str  # the entry without its swept number: a plot series
-    # --- the estimate ------------------------------------------------------------------
+    # --- the estimate ---------------------------------------------------------------
     n: int  # samples (per pixel on an image)
     mean: float
     stderr: float
@@ -69,7 +69,7 @@ class Row:
     tail_discrete: bool | None = None
     tail_samples: int = 0
     diagnostics: str = ""
-    # --- closed forms (sphere scenes, where the theory applies) ------------------------
+    # --- closed forms (sphere scenes, where the theory applies) ---------------------
     variance_theory: float | None = None
     rays_theory: float | None = None
     path_length_theory: float | None = None

@@ -200,7 +200,9 @@ class Number(Domain):
         too_low = value <= self.low if self.open_low else value < self.low
         too_high = value >= self.high if self.open_high else value > self.high
         if too_low or too_high:
-            raise ValueError(f"must lie in {self.describe_interval()}, got {value:g}")
+            bounded = self.high != math.inf
+            verb = "lie in" if bounded else "be"
+            raise ValueError(f"must {verb} {self.describe_interval()}, got {value:g}")
         return value
 
     def describe_interval(self) -> str:
@@ -258,8 +260,12 @@ def settings_fields(cls) -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(cls) if "domain" in f.metadata]
 
 
-def _required(f: dataclasses.Field) -> bool:
+def is_required(f: dataclasses.Field) -> bool:
+    """A setting without a default (configs and the command line must give it)."""
     return f.default is MISSING and f.default_factory is MISSING
+
+
+_required = is_required
 
 
 def check(cls, **values):
@@ -313,7 +319,8 @@ def config_keys(cls, prefix: str = "") -> set[str]:
 
 def to_table(settings, prefix: str = "") -> dict:
     """The config keys of a settings instance (the inverse of :func:`parse`)."""
-    return {prefix + f.name: getattr(settings, f.name) for f in settings_fields(settings)}
+    fields = settings_fields(settings)
+    return {prefix + f.name: getattr(settings, f.name) for f in fields}
 
 
 # --- command line -------------------------------------------------------------------

@@ -212,7 +212,8 @@ def term_from_uniforms(options, scene, params, vertex_uniforms, x0: Hit, k):
     """L̂_k of :func:`_term` with vertex j's uniforms ``vertex_uniforms(j)``.
 
     ``vertex_uniforms(j) -> (u[4], u_light[4])`` for j = 1 … k (j may be traced):
-    the estimate as a function of its primary samples (``mcrender.estimators.chains.pss``).
+    the estimate as a function of its primary samples
+    (:mod:`mcrender.estimators.chains.pss`).
     """
 
     def body(j, carry):

@@ -62,6 +62,11 @@ class EstimatorConfig:
         return None
 
     @classmethod
+    def documented_settings(cls) -> list[tuple[str, Any]]:
+        """(config key, dataclass field) of every setting, for ``mcrender plugins``."""
+        return [(f.name, f) for f in schema.settings_fields(cls)]
+
+    @classmethod
     def keys(cls) -> set[str]:
         """The config keys of an ``[[estimators]]`` entry this estimator owns."""
         return schema.config_keys(cls)

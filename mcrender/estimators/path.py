@@ -359,6 +359,13 @@ class PathConfig(EstimatorConfig):
     SHADOW_PREFIX: ClassVar[str] = "shadow_"
 
     @classmethod
+    def documented_settings(cls):
+        shadow = schema.settings_fields(termination.ShadowRouletteConfig)
+        return super().documented_settings() + [
+            (cls.SHADOW_PREFIX + f.name, f) for f in shadow
+        ]
+
+    @classmethod
     def keys(cls) -> set[str]:
         return schema.config_keys(cls) | termination.ShadowRouletteConfig.keys(
             cls.SHADOW_PREFIX

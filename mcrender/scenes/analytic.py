@@ -350,37 +350,6 @@ class EstimatorMoments(NamedTuple):
     finite_variance: bool
 
 
-def survival_sequence(
-    termination_kind: str,
-    albedo: float,
-    q: float = 0.0,
-    start_depth: int = 0,
-    depth: int | None = None,
-    max_survival: float = 0.95,
-    length: int = 512,
-) -> np.ndarray:
-    """Survival probabilities p_0 … p_{length-1} of a policy in the sphere scenes.
-
-    With cosine sampling the throughput of a walk is deterministic (ρ per bounce, times
-    the roulette weights), so throughput-driven roulette also has a deterministic
-    sequence: p_k = min(ρ β_k, max_survival) and β_{k+1} = ρ β_k / p_k.
-    """
-    p = np.ones(length)
-    if termination_kind == "fixed":
-        p[depth:] = 0.0
-    elif termination_kind == "roulette":
-        p[start_depth:] = 1.0 - q
-    elif termination_kind == "throughput":
-        beta = 1.0
-        for k in range(length):
-            candidate = beta * albedo
-            p[k] = 1.0 if k < start_depth else min(candidate, max_survival)
-            beta = candidate / p[k] if p[k] > 0 else 0.0
-    else:
-        raise ValueError(f"unknown termination kind {termination_kind!r}")
-    return p
-
-
 def estimator_moments(
     scene: SphereScene,
     survival: np.ndarray,

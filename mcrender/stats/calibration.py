@@ -33,14 +33,12 @@ share samples, so they are correlated, but each is exactly a replication of the 
 at its ``n``).
 
 The pure functions (:func:`clopper_pearson`, :func:`rejection_summary`,
-:func:`t_test_power`, :func:`power_from_blocks`) work on numpy arrays; the driver
-:func:`calibrate` runs a config.
+:func:`t_test_power`, :func:`power_from_blocks`) work on numpy arrays; the study
+that runs a config (:func:`mcrender.studies.calibration.calibrate`) is one floor up.
 """
 
 from __future__ import annotations
 
-import math
-import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -59,9 +57,6 @@ __all__ = [
     "power_from_blocks",
     "replicate",
     "check_arguments",
-    "require_experiment",
-    "CalibrationResult",
-    "calibrate",
     "DEFAULT_REPLICATIONS",
     "DEFAULT_ALPHA",
     "POWER_POINTS",

@@ -10,7 +10,7 @@ study                  what it measures
 ``per-term``           per-term sum (area formulation) against path tracing, per k
 ``shadow-roulette``    roulette on NEE shadow rays: rays saved against variance added
 ``mcmc-study``         Markov chains against independent estimators (own schema)
-``calibration``        rejection rates and power of the bias test (``mcrender calibrate``)
+``calibration``        rejection rates and power of the bias test (calibrate)
 =====================  ==============================================================
 
 ``STUDIES`` is the registry (fed by this package and the ``mcrender.studies`` entry
@@ -28,7 +28,6 @@ from mcrender import config as config_lib
 from mcrender.plugins import Registry
 from mcrender.schema import Checker, ConfigError
 from mcrender.studies import (
-    base,
     calibration,
     mcmc,
     mean_ci,

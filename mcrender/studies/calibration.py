@@ -35,7 +35,6 @@ from mcrender.stats.calibration import (
     KS_LEVEL,
     POWER_POINTS,
     TAIL_SAMPLES,
-    _Y,
     check_arguments,
     power_from_blocks,
     rejection_summary,
@@ -43,7 +42,6 @@ from mcrender.stats.calibration import (
     t_test_power,
 )
 from mcrender.studies.base import Study
-from mcrender.types import Ray
 
 __all__ = ["Calibration", "CalibrationSettings", "calibrate", "require_experiment",
            "total_samples", "format_report", "CalibrationResult"]  # fmt: skip

@@ -7,7 +7,8 @@ estimators of the bounce-k image L_k:
   per pixel, independent;
 * ``path``: the path tracer (FixedDepth(k), its term k), ``spp`` samples per pixel;
 * ``mcmc``: primary-sample-space Metropolis over the image
-  (:mod:`mcrender.estimators.chains.metropolis`), I_j = P b E_π[1{pixel = j} f / f_Y] with b from
+  (:mod:`mcrender.estimators.chains.metropolis`), I_j = P b E_π[1{pixel = j} f / f_Y]
+  with b from
   independent area samples (:mod:`mcrender.stats.chains.estimate`);
 * ``ensemble`` (optional): the same estimate with emcee's ensemble sampler.
 
@@ -73,18 +74,17 @@ import scipy.stats
 
 import mcrender
 from mcrender import config as config_lib
-from mcrender import runner
-from mcrender import termination
+from mcrender import runner, termination
 from mcrender.estimators import area, path
 from mcrender.estimators.chains import metropolis, pss
-from mcrender.stats.chains import diagnostics, ensemble, estimate
-from mcrender.scenes import SceneError
-from mcrender.stats import moments
-from mcrender.stats import tests as stats_tests
 from mcrender.io import plots, results
 from mcrender.io.plots import plt
 from mcrender.render import render
+from mcrender.scenes import SceneError
 from mcrender.schema import Checker, ConfigError
+from mcrender.stats import moments
+from mcrender.stats import tests as stats_tests
+from mcrender.stats.chains import diagnostics, ensemble, estimate
 from mcrender.studies.base import Study, format_table
 
 __all__ = ["KIND", "StudyConfig", "parse", "total_samples", "run", "METHODS"]

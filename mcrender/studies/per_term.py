@@ -10,8 +10,8 @@ import numpy as np
 from mcrender.io import plots
 from mcrender.io.plots import plt
 from mcrender.rows import Row, Terms
-from mcrender.studies.base import Study
 from mcrender.stats.tests import negligible_variance
+from mcrender.studies.base import Study
 
 __all__ = ["PerTerm", "per_term"]
 
@@ -52,7 +52,9 @@ def per_term(
         measured = [
             v
             for b in entries
-            for v, m in zip(plots.numbers(b.variance), plots.numbers(b.mean), strict=True)
+            for v, m in zip(
+                plots.numbers(b.variance), plots.numbers(b.mean), strict=True
+            )
             if v > 0 and not negligible_variance(v, m)
         ]
         floor = min(measured) if measured else 1e-6  # exact rows are drawn below it

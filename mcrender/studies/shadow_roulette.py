@@ -35,9 +35,10 @@ def shadow_roulette(rows: list[Row], stem: str | Path, title: str = "") -> list[
     for r in rows:
         if plots.shadow_threshold(r) is None:
             continue
-        series.setdefault((r.scene_label, r.estimator.columns().get("shadow_floor")), []).append(r)
+        floor = r.estimator.columns().get("shadow_floor")
+        series.setdefault((r.scene_label, floor), []).append(r)
     positive = [
-        plots.shadow_threshold(r) for r in rows if (plots.shadow_threshold(r) or 0.0) > 0.0
+        t for t in map(plots.shadow_threshold, rows) if (t or 0.0) > 0.0
     ]
     linthresh = min(positive) if positive else 1.0
     for (scene, floor), group in sorted(series.items()):

@@ -95,7 +95,9 @@ def bias_vs_depth(rows: list[Row], stem: str | Path, title: str = "") -> list[Pa
             mse,
             color=cmap(i / max(1, len(fixed) - 1)),
             lw=1,
-            label=f"N={r.policy.truncation_depth}" if i % 4 == 0 or i == len(fixed) - 1 else None,
+            label=f"N={r.policy.truncation_depth}"
+            if i % 4 == 0 or i == len(fixed) - 1
+            else None,
         )
     for r in others:
         mse = r.variance * r.rays_per_sample / budget

@@ -267,7 +267,7 @@ def variance_vs_q(
 ) -> list[Path]:
     """Variance, cost and efficiency against the roulette termination probability q.
 
-    With ``fits`` (:func:`mcrender.studies.variance_vs_q.fit_rows`): the posterior median of the
+    With ``fits`` (:func:`fit_rows`): the posterior median of the
     fitted model (dashed) with its 68% and 95% bands, and the posterior q* (vertical
     line, its 95% credible interval shaded, on the efficiency panel).
 

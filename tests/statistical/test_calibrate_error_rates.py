@@ -29,12 +29,12 @@ import pytest
 from scipy import stats as st
 
 from mcrender import config
+from mcrender.estimators import PathConfig
 from mcrender.scenes import analytic
 from mcrender.stats import calibration as C
-from mcrender.estimators import PathConfig
+from mcrender.stats import harness, tests
 from mcrender.studies import calibration as CS
 from mcrender.termination import FixedDepthConfig
-from mcrender.stats import harness, tests
 from mcrender.types import Ray
 
 ALPHA = 0.05

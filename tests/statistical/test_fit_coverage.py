@@ -30,9 +30,9 @@ from scipy.optimize import minimize_scalar
 
 from mcrender import termination
 from mcrender.estimators import path
-from mcrender.stats import fit
 from mcrender.scenes import analytic
-from mcrender.stats import harness, moments, tests
+from mcrender.stats import fit, harness, moments, tests
+from mcrender.termination import RouletteConfig
 from mcrender.types import Ray
 
 pytestmark = pytest.mark.statistical
@@ -77,7 +77,7 @@ def setup(seed_for):
 
 def _exact_q_star(scene, in_cap, lo, hi):
     def neg_log_eff(q):
-        surv = analytic.survival_sequence("roulette", 0.5, q=q, start_depth=N0)
+        surv = RouletteConfig(float(q), N0).survival(0.5, True)
         th = analytic.estimator_moments(scene, surv, "uniform", True, "collision",
                                         in_cap)  # fmt: skip
         if not th.finite_variance:

@@ -38,10 +38,10 @@ import pytest
 import scipy.stats
 
 from mcrender.estimators.chains import metropolis, pss
-from mcrender.stats.chains import diagnostics, ensemble, estimate
 from mcrender.scenes import analytic
 from mcrender.scenes.camera import Camera
 from mcrender.stats import tests as stats_tests
+from mcrender.stats.chains import diagnostics, ensemble, estimate
 
 pytestmark = pytest.mark.statistical
 

@@ -59,8 +59,11 @@ def _measure(case, seed):
     result = harness.run(est, scene, RAY, path.PathParams(_policy(pol, q, n0)), N,
                          seed=seed, record_depth=1)  # fmt: skip
     y = moments.Moments(*(np.asarray(f)[0, 3] for f in result.estimate))
-    survival = analytic.survival_sequence(pol, rho, q=q or 0.0, start_depth=n0,
-                                          depth=n0)  # fmt: skip
+    settings = {
+        "fixed": lambda: termination.FixedDepthConfig(n0),
+        "throughput": lambda: termination.ThroughputConfig(n0),
+    }.get(pol, lambda: termination.RouletteConfig(q, n0))()
+    survival = settings.survival(rho, ds == "cosine")
     return scene, y, result, survival
 
 

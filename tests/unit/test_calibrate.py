@@ -9,8 +9,8 @@ from scipy import stats as st
 from mcrender import cli
 from mcrender.io import results
 from mcrender.stats import calibration as C
-from mcrender.studies import calibration as CS
 from mcrender.stats import moments as mo
+from mcrender.studies import calibration as CS
 
 
 def test_clopper_pearson_matches_scipy_and_edges() -> None:

@@ -140,12 +140,18 @@ def test_test_command_reports_alpha_n_and_detectable_bias(tmp_path, capsys):
 @pytest.mark.parametrize(
     "extra, words",
     [
-        (["--shadow-threshold", "-1"], "--shadow-threshold must be a number >= 0"),
-        (["--shadow-threshold", "1", "--shadow-floor", "0"], "--shadow-floor must"),
+        (["--shadow-threshold", "-1"], "--shadow-threshold: must be >= 0"),
+        (["--shadow-threshold", "1", "--shadow-floor", "0"], "--shadow-floor: must"),
+        (["--shadow-floor", "0.5"], "--shadow-floor needs --shadow-threshold"),
+        (["--q", "0.5"], "--q does not apply to --estimator path --termination"),
+        (["--termination", "fixed"], "--depth: missing"),
+        (["--termination", "roulette", "--q", "1.5"], "--q: must lie in (0, 1)"),
+        (["--start-depth", "2.5"], "--start-depth: must be an integer"),
+        (["--mis", "power", "--no-nee"], "--mis: needs nee = true"),
         (["--shadow-threshold", "1", "--no-nee"], "needs --nee"),
     ],
 )
-def test_render_shadow_roulette_errors_exit_2(tmp_path, capsys, extra, words):
+def test_render_plugin_flag_errors_exit_2(tmp_path, capsys, extra, words):
     out = tmp_path / "image.exr"
     argv = ["render", "cornell-box", "--spp", "1", "-o", str(out), "-q", *extra]
     assert cli.main(argv) == 2

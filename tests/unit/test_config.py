@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from mcrender import config
+from mcrender import config, studies
 from mcrender.config import ConfigError
 
 GOOD = """
@@ -31,19 +31,27 @@ def test_good_config_expands_grids():
     assert cfg.name == "good"
     assert len(cfg.scenes) == 2 and cfg.scenes[1].albedo == (0.6,)
     assert len(cfg.estimators) == 4 + 2
-    qs = sorted({(e.q, e.start_depth) for e in cfg.estimators if e.q is not None})
-    assert qs == [(0.1, 0), (0.1, 2), (0.5, 0), (0.5, 2)]
-    fixed = [e for e in cfg.estimators if e.termination == "fixed"]
-    assert {e.mis for e in fixed} == {"none", "power"} and all(
-        e.depth == 3 for e in fixed
-    )
+    roulette = [e.policy for e in cfg.estimators if e.policy.name == "roulette"]
+    assert sorted((p.q, p.start_depth) for p in roulette) == [
+        (0.1, 0), (0.1, 2), (0.5, 0), (0.5, 2)
+    ]  # fmt: skip
+    fixed = [e for e in cfg.estimators if e.policy.name == "fixed"]
+    assert {e.estimator.mis for e in fixed} == {"none", "power"}
+    assert all(e.policy.depth == 3 and e.estimator.nee for e in fixed)
 
 
-def test_policies_and_options_build():
+def test_entries_build_and_round_trip_as_tables():
+    """Every entry builds its walk and traced params, and its own table parses back
+    to an equal entry (the settings are the whole configuration)."""
     cfg = config.loads(GOOD, "good.toml")
     for e in cfg.estimators:
-        e.options()
-        e.policy()
+        estimator, params = e.build()
+        assert estimator.step is not None and params.termination.policy.name
+        text = "[scene]\ntype = 'cap'\n[[estimators]]\n" + "".join(
+            f"{k} = {config._toml_value(v)}\n" for k, v in e.to_table().items()
+        )
+        (again,) = config.loads(text, "t.toml").estimators
+        assert again == e
 
 
 def _replace(old, new):
@@ -107,7 +115,7 @@ def test_round_trip_through_toml():
 def test_shipped_configs_are_valid_and_quickstart_is_embedded():
     root = Path(__file__).resolve().parents[2]
     for path in sorted((root / "configs").glob("*.toml")):
-        config.load(path)
+        studies.load(path)
     embedded = root / "mcrender" / "data" / "configs" / "quickstart.toml"
     shipped = root / "configs" / "quickstart.toml"
     assert embedded.read_text() == shipped.read_text()

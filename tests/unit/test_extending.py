@@ -99,7 +99,9 @@ def test_config_names_the_entry_point_plugins(user) -> None:
     assert all(r["q_max"] == "0.3" for r in rows)
     # unbiased: never rejected; a heavy tail is "not testable", never "passed"
     verdicts = [r["verdict"] for r in rows]
-    assert all(v == "no bias detected" or v.startswith("NOT TESTABLE") for v in verdicts)
+    assert all(
+        v == "no bias detected" or v.startswith("NOT TESTABLE") for v in verdicts
+    )
     assert verdicts.count("no bias detected") >= 3
 
 
@@ -144,7 +146,9 @@ def test_a_broken_entry_point_is_one_line_and_exit_2(user, tmp_path) -> None:
     site = tmp_path / "site"
     info = site / "broken-0.1.dist-info"
     info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken\nVersion: 0.1\n")
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: broken\nVersion: 0.1\n"
+    )
     (info / "entry_points.txt").write_text(
         "[mcrender.termination]\nnope = no_such_module:Nope\n"
     )

@@ -6,10 +6,11 @@ import itertools
 import numpy as np
 import pytest
 
-from mcrender import config
+from mcrender import studies
 from mcrender.config import ConfigError
-from mcrender.stats import fit
 from mcrender.scenes import analytic
+from mcrender.stats import fit
+from mcrender.termination import RouletteConfig
 
 Q = np.array([0.03, 0.1, 0.2, 0.35, 0.5, 0.7, 0.9])
 
@@ -39,7 +40,7 @@ def test_model_reproduces_estimator_moments_at_the_true_theta(
     theta = np.array([[truth[n] for n in model.free]])
     got = fit.model_moments(model, model.params(theta), Q)
     for i, q in enumerate(Q):
-        surv = analytic.survival_sequence("roulette", 0.7, q=float(q), start_depth=n0)
+        surv = RouletteConfig(float(q), n0).survival(0.7, True)
         th = analytic.estimator_moments(scene, surv, ds, nee, scoring, in_cap)
         assert bool(got.finite[0, i]) == th.finite_variance
         np.testing.assert_allclose(got.mean[0, i], th.mean, rtol=1e-12)
@@ -118,7 +119,7 @@ def test_q_star_matches_a_scan_of_the_closed_form():
     got = fit.q_star(model, model.params(theta), grid)[0]
     eff = []
     for q in grid:
-        surv = analytic.survival_sequence("roulette", 0.7, q=float(q), start_depth=1)
+        surv = RouletteConfig(float(q), 1).survival(0.7, True)
         th = analytic.estimator_moments(scene, surv, "cosine", False, "collision")
         eff.append(1 / (th.variance * th.rays_per_sample) if th.finite_variance else 0)
     assert got == grid[int(np.argmax(eff))]
@@ -187,17 +188,19 @@ q = [0.1, 0.5]
 
 
 def test_config_fit_keys():
-    cfg = config.loads(BASE + '[plot]\nkind = "variance-vs-q"\nfit = true\n'
-                       "fit_cost_tolerance = 0.02\n", "f.toml")  # fmt: skip
-    assert cfg.fit and cfg.fit_cost_tolerance == 0.02
-    assert not config.loads(BASE, "f.toml").fit
+    cfg = studies.loads(BASE + '[plot]\nkind = "variance-vs-q"\nfit = true\n'
+                        "fit_cost_tolerance = 0.02\n", "f.toml")  # fmt: skip
+    assert cfg.study.fit and cfg.study.fit_cost_tolerance == 0.02
+    assert studies.build(cfg).independent_streams
+    plain = studies.loads(BASE + '[plot]\nkind = "variance-vs-q"\n', "f.toml")
+    assert not plain.study.fit and not studies.build(plain).independent_streams
 
 
 @pytest.mark.parametrize(
     "plot,key,words",
     [
         ('kind = "variance-vs-q"\nfit = 1', "plot.fit", "true or false"),
-        ('kind = "mean-ci"\nfit = true', "plot.fit", "variance-vs-q"),
+        ('kind = "mean-ci"\nfit = true', "plot.fit", "unknown key"),
         ('kind = "variance-vs-q"\nfit_cost_tolerance = 0.1', "plot.fit_cost_tolerance",
          "needs fit = true"),
         ('kind = "variance-vs-q"\nfit = true\nfit_cost_tolerance = 1.5',
@@ -209,27 +212,28 @@ def test_config_fit_keys():
 )  # fmt: skip
 def test_config_fit_errors_name_the_key(plot, key, words):
     with pytest.raises(ConfigError) as err:
-        config.loads(BASE + "[plot]\n" + plot + "\n", "bad.toml")
+        studies.loads(BASE + "[plot]\n" + plot + "\n", "bad.toml")
     assert err.value.key == key and words in err.value.message
 
 
 def test_runner_fits_the_sweep_and_the_plot_draws_it(tmp_path):
-    from mcrender import runner
-    from mcrender.io import plots
+    from mcrender.studies import variance_vs_q
 
     text = BASE.replace("q = [0.1, 0.5]", "q = [0.1, 0.2, 0.3, 0.45, 0.7]")
     text = text.replace("samples = 100", "samples = 4000\nseed = 5")
-    cfg = config.loads(text + '[plot]\nkind = "variance-vs-q"\nfit = true\n', "f.toml")
-    result = runner.run_experiment(cfg)
-    assert all(r["rays_stderr"] > 0 for r in result.rows)
-    (entry,) = result.fits
+    cfg = studies.loads(text + '[plot]\nkind = "variance-vs-q"\nfit = true\n',
+                        "f.toml")  # fmt: skip
+    result = studies.build(cfg).run(cfg)
+    assert all(r.rays_stderr > 0 for r in result.rows)
+    (entry,) = result.analysis["fits"]
     summary = entry["fit"]
     assert set(summary["theta"]) == {"rho", "emission", "fraction"}
     low, high = summary["q_star"]["ci95"]
     assert 0.1 <= low <= summary["q_star"]["median"] <= high <= 0.7
     assert 0.1 <= summary["exact_q_star"] <= 0.7  # from the closed-form curve
     assert len(summary["bands"]["variance"]) == 5
-    paths = plots.variance_vs_q(
-        result.rows, result.theory_curves, tmp_path / "v", fits=result.fits
-    )
+    paths = variance_vs_q.variance_vs_q(
+        result.rows, result.analysis["theory_curves"], tmp_path / "v",
+        fits=result.analysis["fits"],
+    )  # fmt: skip
     assert all(p.stat().st_size > 0 for p in paths)

@@ -140,7 +140,8 @@ def test_no_import_cycle() -> None:
 
 
 def test_the_checks_can_fail(tmp_path, monkeypatch) -> None:
-    """Negative controls: an upward import and a cycle planted in the graph are found."""
+    """Negative controls: an upward import and a cycle planted in the graph are
+    found."""
     graph = _graph()
     planted = {**graph, "mcrender.types": graph["mcrender.types"] | {"mcrender.cli"}}
     monkeypatch.setattr(__import__(__name__), "_graph", lambda: planted)

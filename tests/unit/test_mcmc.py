@@ -23,16 +23,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mcrender import config
+from mcrender import config, studies
 from mcrender import termination as T
 from mcrender.estimators import area, core
 from mcrender.estimators import camera as camera_est
 from mcrender.estimators.chains import metropolis, pss
-from mcrender.stats.chains import diagnostics, ensemble, estimate
-from mcrender.studies import mcmc as study
 from mcrender.sampling import streams
 from mcrender.scenes import analytic, mesh
 from mcrender.scenes.camera import Camera
+from mcrender.stats.chains import diagnostics, ensemble, estimate
+from mcrender.studies import mcmc as study
 from mcrender.types import Ray
 
 N = 1024
@@ -288,7 +288,7 @@ chains = 8
 
 
 def test_study_config_is_strict():
-    cfg = config.loads(STUDY, "s.toml")
+    cfg = studies.loads(STUDY, "s.toml")
     assert isinstance(cfg, study.StudyConfig) and cfg.k == (1, 2) and cfg.chains == 8
     assert cfg.with_overrides(samples=64, seed=5).spp == 64
     cases = {
@@ -300,7 +300,7 @@ def test_study_config_is_strict():
     }
     for key, text in cases.items():
         with pytest.raises(config.ConfigError, match=f"s.toml: {key}:"):
-            config.loads(text, "s.toml")
+            studies.loads(text, "s.toml")
 
 
 # --- the ensemble's error model -------------------------------------------------

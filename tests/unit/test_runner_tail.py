@@ -30,6 +30,7 @@ from scipy import optimize
 
 from mcrender import config, runner
 from mcrender.io import results
+from mcrender.rows import csv_columns
 from mcrender.stats import harness
 
 TAILS = """
@@ -64,8 +65,8 @@ def _rows(text: str, tail_samples: int | None = None):
 
 @pytest.fixture(scope="module")
 def rows():
-    on = {r["label"]: r for r in _rows(TAILS)}
-    off = {r["label"]: r for r in _rows(TAILS, tail_samples=0)}
+    on = {r.label: r for r in _rows(TAILS)}
+    off = {r.label: r for r in _rows(TAILS, tail_samples=0)}
     return on, off
 
 
@@ -82,22 +83,22 @@ def _kesten_index(rho: float, p: float) -> float:
 def test_a_heavy_tail_only_hill_sees_makes_the_row_not_testable(rows):
     on, off = rows
     heavy = on[HEAVY]
-    assert heavy["finite_variance_theory"] is True  # the closed form cannot tell
+    assert heavy.finite_variance_theory is True  # the closed form cannot tell
     # control: the same row without raw samples passes the moment checks
-    assert off[HEAVY]["reliable"] and off[HEAVY]["verdict"] == "no bias detected"
-    assert off[HEAVY]["tail_index"] is None and off[HEAVY]["tail_samples"] == 0
-    index, se = heavy["tail_index"], heavy["tail_index_stderr"]
-    assert heavy["tail_discrete"] is False
-    assert heavy["tail_samples"] >= runner.TAIL_BATCH
+    assert off[HEAVY].reliable and off[HEAVY].verdict == "no bias detected"
+    assert off[HEAVY].tail_index is None and off[HEAVY].tail_samples == 0
+    index, se = heavy.tail_index, heavy.tail_index_stderr
+    assert heavy.tail_discrete is False
+    assert heavy.tail_samples >= runner.TAIL_BATCH
     assert index + 1.96 * se < 4.0, (index, se)
     assert abs(index - _kesten_index(0.8, 0.9)) < 3.0 * se, (index, se)
-    assert not heavy["reliable"]
-    assert heavy["verdict"] == "NOT TESTABLE at this budget (!)"
-    assert "Hill tail index" in heavy["diagnostics"]
-    assert "Hill" not in off[HEAVY]["diagnostics"]
+    assert not heavy.reliable
+    assert heavy.verdict == "NOT TESTABLE at this budget (!)"
+    assert "Hill tail index" in heavy.diagnostics
+    assert "Hill" not in off[HEAVY].diagnostics
     # the moments and the bias test are those of the same run: only the verdict moved
     for key in ("mean", "stderr", "p_value", "variance"):
-        assert heavy[key] == off[HEAVY][key]
+        assert getattr(heavy, key) == getattr(off[HEAVY], key)
 
 
 LIGHT = ["furnace(rho=0.8) path/cosine q=0.1", "cap(rho=0.7, a=0.25) path/cosine q=0.1"]
@@ -107,20 +108,20 @@ LIGHT = ["furnace(rho=0.8) path/cosine q=0.1", "cap(rho=0.7, a=0.25) path/cosine
 def test_a_light_tail_gets_a_large_index_and_stays_testable(rows, label):
     on, _ = rows
     row = on[label]
-    assert row["tail_index"] > 4.0 and row["tail_samples"] >= runner.TAIL_BATCH
-    if math.isfinite(row["tail_index"]):  # the cap: ~6, continuous values
-        assert row["tail_index"] - 1.96 * row["tail_index_stderr"] > 4.0
-        assert row["tail_discrete"] is False
-    assert row["reliable"] and row["verdict"] == "no bias detected"
+    assert row.tail_index > 4.0 and row.tail_samples >= runner.TAIL_BATCH
+    if math.isfinite(row.tail_index):  # the cap: ~6, continuous values
+        assert row.tail_index - 1.96 * row.tail_index_stderr > 4.0
+        assert row.tail_discrete is False
+    assert row.reliable and row.verdict == "no bias detected"
 
 
 def test_the_csv_has_the_tail_columns(rows, tmp_path):
     on, _ = rows
-    assert {"tail_index", "tail_index_stderr"} <= set(results.CSV_COLUMNS)
+    assert {"tail_index", "tail_index_stderr"} <= set(csv_columns())
     path = tmp_path / "results.csv"
-    results.write_csv(path, list(on.values()))
+    results.write_csv(path, [r.columns() for r in on.values()], csv_columns())
     table = {r["label"]: r for r in csv.DictReader(path.open())}
-    assert float(table[HEAVY]["tail_index"]) == pytest.approx(on[HEAVY]["tail_index"])
+    assert float(table[HEAVY]["tail_index"]) == pytest.approx(on[HEAVY].tail_index)
     assert table["furnace(rho=0.8) path/cosine q=0.1"]["tail_index"] == "inf"
 
 
@@ -183,7 +184,7 @@ def test_a_zero_variance_row_draws_no_tail_samples():
         "<test>",
     )
     (row,) = runner.run_experiment(cfg).rows
-    assert row["exact"] and row["tail_index"] is None and row["tail_samples"] == 0
+    assert row.exact and row.tail_index is None and row.tail_samples == 0
 
 
 def test_one_extra_compiled_kernel_per_static_estimator_configuration(monkeypatch):
@@ -198,7 +199,7 @@ def test_one_extra_compiled_kernel_per_static_estimator_configuration(monkeypatc
     chunks = harness.trace_count()
     tails = harness._samples._cache_size()  # jax.jit's cache of compiled programs
     rows = runner.run_experiment(cfg).rows
-    assert len(rows) == 10 and all(r["tail_samples"] >= 999 for r in rows)
+    assert len(rows) == 10 and all(r.tail_samples >= 999 for r in rows)
     assert harness.trace_count() - chunks == 2  # nee off / on
     assert harness._samples._cache_size() - tails == 2  # one each for the tails
 
@@ -206,16 +207,16 @@ def test_one_extra_compiled_kernel_per_static_estimator_configuration(monkeypatc
 def test_the_quickstart_verdicts_are_unchanged():
     text = (resources.files("mcrender") / "data/configs/quickstart.toml").read_text()
     rows = runner.run_experiment(config.loads(text, "<embedded quickstart>")).rows
-    verdicts = [r["verdict"] for r in rows]
+    verdicts = [r.verdict for r in rows]
     assert verdicts == ["biased as predicted (zero variance)"] * 4 + [
         "no bias detected",
         "NOT TESTABLE at this budget (!)",
         "NOT TESTABLE at this budget (!)",
     ]
     q01, q03, q05 = rows[4:]
-    assert q01["tail_index"] == math.inf  # bounded: rho / (1 - q) < 1
+    assert q01.tail_index == math.inf  # bounded: rho / (1 - q) < 1
     # rho / (1 - q) > 1: a lattice tail (one value per path length), index < 4 but
     # not used by diagnose; the moment checks already made these not testable
     for row in (q03, q05):
-        assert row["tail_index"] < 4.0 and row["tail_discrete"] is True
-        assert "Hill" not in row["diagnostics"]
+        assert row.tail_index < 4.0 and row.tail_discrete is True
+        assert "Hill" not in row.diagnostics

@@ -2,7 +2,8 @@
 
 q (variance-vs-q), N (truncation-bias) and the shadow threshold and floor
 (shadow-roulette) are traced arguments: a study compiles once per *static*
-configuration (estimator options × scene structure), however many values it sweeps.
+configuration (estimator options × termination policy × scene structure), however
+many values it sweeps.
 Each study is run at a tiny sample count; the check counts the harness's traces.
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
 import pytest
 
 from mcrender import config, runner
@@ -19,12 +21,13 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def _static_configurations(cfg) -> int:
-    """Distinct (estimator options, scene structure) pairs of a config."""
+    """Distinct (estimator options, policy, scene structure) of a config."""
     shapes = set()
     for scene in cfg.scenes:
         structure = f"mesh:{scene.path}" if scene.is_mesh else "sphere"
-        for est in cfg.estimators:
-            shapes.add((structure, est.estimator, est.options()))
+        for entry in cfg.estimators:
+            estimator, params = entry.build()
+            shapes.add((structure, estimator, jax.tree.structure(params)))
     return len(shapes)
 
 

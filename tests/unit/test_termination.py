@@ -167,10 +167,8 @@ def test_walks_without_a_branch_stack_refuse_a_splitting_policy() -> None:
     policy = T.bind(SPLIT, _SplitParams(jnp.float32(1.5)))
     ray = Ray(np.zeros(3, np.float32), np.array([0, 0, 1], np.float32))
     with pytest.raises(ValueError, match="may split"):
-        harness.samples(
-            path.build(), analytic.furnace_sphere(1.0, 0.5), ray, path.PathParams(policy),
-            4,
-        )
+        scene = analytic.furnace_sphere(1.0, 0.5)
+        harness.samples(path.build(), scene, ray, path.PathParams(policy), 4)
 
 
 def test_describe() -> None:

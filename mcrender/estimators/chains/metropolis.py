@@ -1,7 +1,8 @@
 """Primary-sample-space Metropolis (Kelemen et al. 2002), chains under ``vmap``.
 
 A chain on the torus [0, 1)^d targets π(u) = f(u) / b for a non-negative ``f`` (the
-luminance f_Y of a path contribution, :mod:`mcrender.estimators.chains.pss`).  Each step proposes
+luminance f_Y of a path contribution, :mod:`mcrender.estimators.chains.pss`).
+Each step proposes
 
 * with probability ``p_large`` a *large step*: u' ~ U[0, 1)^d, independent of u;
 * otherwise a *small step*, every coordinate moved on the torus by a symmetric

@@ -53,8 +53,7 @@ from mcrender.sampling import streams
 from mcrender.scenes import base
 from mcrender.scenes import camera as camera_lib
 from mcrender.scenes.analytic import SphereScene
-from mcrender.types import LUMINANCE
-from mcrender.types import Ray
+from mcrender.types import LUMINANCE, Ray
 
 __all__ = [
     "PrimarySampleSpace",

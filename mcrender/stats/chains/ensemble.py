@@ -1,12 +1,13 @@
 """emcee's affine-invariant ensemble sampler on the primary-sample-space target.
 
-A cross-check of :mod:`mcrender.estimators.chains.metropolis`: the same density π(u) ∝ f_Y(u) on
-[0, 1)^d (:mod:`mcrender.estimators.chains.pss`), sampled by :class:`emcee.EnsembleSampler` with
-its default stretch move (Goodman & Weare 2010).  The log-probability is vectorized
-over walkers (``vectorize=True``): one call of a jit-compiled JAX function maps the
-float64 [walkers, d] positions emcee proposes to float64 log f_Y, which is -inf
-outside [0, 1)^d and where f_Y = 0 (the support of π).  The path contribution itself
-is computed in float32 like every estimator of the toolkit.
+A cross-check of :mod:`mcrender.estimators.chains.metropolis`: the same density π(u) ∝
+f_Y(u) on [0, 1)^d (:mod:`mcrender.estimators.chains.pss`), sampled by
+:class:`emcee.EnsembleSampler` with its default stretch move (Goodman & Weare 2010).
+The log-probability is vectorized over walkers (``vectorize=True``): one call of a
+jit-compiled JAX function maps the float64 [walkers, d] positions emcee proposes to
+float64 log f_Y, which is -inf outside [0, 1)^d and where f_Y = 0 (the support of π).
+The path contribution itself is computed in float32 like every estimator of the
+toolkit.
 
 The stretch move needs an even number of walkers (two halves update each other) and
 at least 2·d of them to span the space; the initial walkers are drawn from the
@@ -31,8 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender.estimators.chains import pss
-from mcrender.stats.chains import diagnostics
 from mcrender.sampling import streams
+from mcrender.stats.chains import diagnostics
 
 __all__ = [
     "ENSEMBLE_QUERY",
@@ -203,7 +204,8 @@ def estimate(space: pss.PrimarySampleSpace, scene, result: EnsembleResult, b,
     walker-averaged series h̄_t = mean_w h_j(u_{w,t}): Var(h̄) τ̄ / steps with τ̄ the
     integrated time of that one series (Goodman & Weare 2010; emcee's
     autocorrelation tutorial, ``autocorr_gw2010``;
-    :func:`mcrender.stats.chains.diagnostics.ensemble_mean`).  Batch means of h̄ over steps
+    :func:`mcrender.stats.chains.diagnostics.ensemble_mean`).  Batch means of h̄ over
+    steps
     would estimate the same long-run variance; the integrated time is kept for the
     same 50 τ refusal rule as the Metropolis chains.  ``coupled=False`` gives the
     old independent-walkers error (a negative control in the tests).

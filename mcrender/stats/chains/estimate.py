@@ -1,6 +1,7 @@
 """L_k from a Markov chain: the normalization b times the chain's histogram.
 
-With π(u) = f_Y(u) / b on the primary sample space (:mod:`mcrender.estimators.chains.pss`),
+With π(u) = f_Y(u) / b on the primary sample space
+(:mod:`mcrender.estimators.chains.pss`),
 
     I_j = P · b · E_π[h_j(u)],     h_j(u) = 1{pixel(u) = j} f(u) / f_Y(u)   (RGB),
 
@@ -43,10 +44,10 @@ import numpy as np
 
 from mcrender.estimators import area
 from mcrender.estimators.chains import metropolis, pss
-from mcrender.stats.chains import diagnostics
 from mcrender.sampling import streams
 from mcrender.stats import moments as mom
 from mcrender.stats import tests as stats_tests
+from mcrender.stats.chains import diagnostics
 
 __all__ = [
     "Normalization",
@@ -187,7 +188,8 @@ def combine(
         tol: chains shorter than tol·τ get no error bar.
         coupled: the chains are the walkers of one ensemble (not independent):
             s_m from the walker-averaged series
-            (:func:`mcrender.stats.chains.diagnostics.ensemble_mean`), and ``tau`` is the
+            (:func:`mcrender.stats.chains.diagnostics.ensemble_mean`), and ``tau`` is
+            the
             effective time per walker-step.  False: independent chains
             (:func:`mcrender.stats.chains.diagnostics.chain_mean`).
     """
