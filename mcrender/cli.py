@@ -1,13 +1,18 @@
 """Command line: ``mcrender run [CONFIG] [--out DIR] [--samples N] [--seed S]``.
 
 Without CONFIG, ``mcrender run`` runs the embedded quickstart experiment.  Bad input
-(an unknown key, a wrong type, a value out of its domain, a missing file) is reported
-in one line naming the file and the key, with exit status 2 and nothing written.
+(an unknown key, a wrong type, a value out of its domain, a missing file, an output
+path that cannot be written or must not be replaced) is reported in one line naming
+the file and the key, with exit status 2, before any work and with nothing written.
+SIGTERM is handled like SIGINT (Ctrl-C): the outputs in progress are removed and the
+previous ones kept (exit status 143 and 130).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import signal
 import sys
 from importlib import resources
 from pathlib import Path
@@ -15,22 +20,54 @@ from pathlib import Path
 __all__ = ["main"]
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 128 + signal.SIGTERM
+#: Largest preview exposure in stops: 2**100 already saturates every pixel > 1e-30.
+MAX_EXPOSURE = 100.0
 
 
 class _BadInput(Exception):
     pass
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every cleanup for SIGINT runs for it too."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line errors of every other bad input: ``mcrender: error:
+    ...`` and exit status 2 (the usage is in ``--help``)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"mcrender: error: {self.prog}: {message}\n")
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each flag's default, except where there is none to show (None, the
+    False of an on/off flag) or its help already states it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if default is None or default is False or default == argparse.SUPPRESS:
+            return text
+        if "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
+def _int_text(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
 def _integer(low: int, high: int | None = None):
     """An argparse type: an integer in [low, high) with a clear message otherwise."""
 
     def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"must be an integer, got {text!r}"
-            ) from None
+        value = _int_text(text)
         if value < low:
             raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
         if high is not None and value >= high:
@@ -41,21 +78,77 @@ def _integer(low: int, high: int | None = None):
 
 
 _positive_int = _integer(1)
-_nonnegative_int = _integer(0)
 _seed = _integer(0, 2**32)
 
 
+def _limited(check, what: str):
+    """An argparse type: an integer accepted by ``check(value, what)`` (a
+    :mod:`mcrender.limits` check, whose message states the bound)."""
+
+    def parse(text: str) -> int:
+        value = _int_text(text)
+        try:
+            return check(value, what)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+
+    return parse
+
+
+def _samples_type():
+    from mcrender import limits
+
+    return _limited(limits.check_samples, "the sample count")
+
+
+def _depth_type():
+    from mcrender import limits
+
+    return _limited(limits.check_depth, "the depth")
+
+
+def _real(text: str) -> float:
+    """An argparse type: a finite number (NaN and infinities are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+def _add_overrides(parser, samples_type, quiet: bool = True) -> None:
+    """The flags that override a config's samples and seed, and --quiet."""
+    if samples_type is not None:
+        parser.add_argument(
+            "--samples", type=samples_type, default=None,
+            help="samples per configuration, up to 2**53 (default: the config's)",
+        )  # fmt: skip
+    parser.add_argument(
+        "--seed", type=_seed, default=None,
+        help="stream seed in [0, 2**32) (default: the config's)",
+    )  # fmt: skip
+    if quiet:
+        parser.add_argument(
+            "--quiet", "-q", action="store_true", help="no progress bar"
+        )
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="mcrender",
         description="Monte Carlo estimators of light transport: experiments and tests.",
+        formatter_class=_HelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    samples_type, depth_type = _samples_type(), _depth_type()
     run = sub.add_parser(
         "run",
         help="run an experiment config (default: the embedded quickstart)",
         description="Run an experiment config and write config.toml, results.json, "
         "results.csv and a plot into the output directory.",
+        formatter_class=_HelpFormatter,
     )
     run.add_argument(
         "config", nargs="?", default=None,
@@ -67,18 +160,10 @@ def _parser() -> argparse.ArgumentParser:
         "-o",
         type=Path,
         default=None,
-        help="output directory (default: runs/<name>)",
+        help="output directory (default: runs/<name>); an existing one is replaced "
+        "only if it holds a previous mcrender output",
     )
-    run.add_argument(
-        "--samples",
-        type=_positive_int,
-        default=None,
-        help="samples per configuration (overrides the config)",
-    )
-    run.add_argument(
-        "--seed", type=_seed, default=None, help="stream seed (overrides the config)"
-    )
-    run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    _add_overrides(run, samples_type)
 
     render = sub.add_parser(
         "render",
@@ -86,39 +171,57 @@ def _parser() -> argparse.ArgumentParser:
         description="Render SCENE (a built-in name such as cornell-box, a scene file "
         "or a folder) with the path estimator; writes an EXR with RGB, per-pixel "
         "variance and standard error, and a tone-mapped PNG preview beside it.",
+        formatter_class=_HelpFormatter,
     )
     render.add_argument(
         "scene", help="built-in scene name, OBJ/PLY/glTF file or folder"
     )
     render.add_argument(
-        "--spp", type=_positive_int, required=True, help="samples per pixel"
-    )
+        "--spp", type=samples_type, required=True,
+        help="samples per pixel (with 1, the per-pixel variance is undefined: the "
+        "EXR has no variance and stderr channels)",
+    )  # fmt: skip
     render.add_argument(
         "--output",
         "-o",
         type=Path,
         default=Path("image.exr"),
-        help="output EXR file (default: image.exr)",
+        help="output EXR file (default: image.exr); missing folders are created, "
+        "the PNG preview goes beside it",
     )
-    render.add_argument("--seed", type=_seed, default=0)
-    render.add_argument("--width", type=_positive_int, default=None)
-    render.add_argument("--height", type=_positive_int, default=None)
     render.add_argument(
-        "--direction-sampling", choices=("cosine", "uniform"), default="cosine"
+        "--seed", type=_seed, default=0, help="stream seed in [0, 2**32)"
     )
+    render.add_argument(
+        "--width", type=_positive_int, default=None,
+        help="image width in pixels (default: the scene camera's)",
+    )  # fmt: skip
+    render.add_argument(
+        "--height", type=_positive_int, default=None,
+        help="image height in pixels (default: the scene camera's)",
+    )  # fmt: skip
+    render.add_argument(
+        "--direction-sampling", choices=("cosine", "uniform"), default="cosine",
+        help="how a bounce draws its direction",
+    )  # fmt: skip
     render.add_argument(
         "--nee",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="next-event estimation (default: on)",
-    )
-    render.add_argument("--mis", choices=("none", "balance", "power"), default="none")
-    render.add_argument(
-        "--light-selection", choices=("power", "uniform", "area"), default="power"
+        help="next-event estimation: a light sample at every vertex",
     )
     render.add_argument(
-        "--scoring", choices=("collision", "terminal"), default="collision"
-    )
+        "--mis", choices=("none", "balance", "power"), default="none",
+        help="multiple importance sampling of NEE against BSDF sampling (needs --nee)",
+    )  # fmt: skip
+    render.add_argument(
+        "--light-selection", choices=("power", "uniform", "area"), default="power",
+        help="how NEE picks a light: by emitted power, uniformly, or by area",
+    )  # fmt: skip
+    render.add_argument(
+        "--scoring", choices=("collision", "terminal"), default="collision",
+        help="score at every vertex, or only where the walk ends",
+    )  # fmt: skip
     render.add_argument(
         "--termination",
         choices=("fixed", "roulette", "throughput"),
@@ -126,7 +229,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     render.add_argument(
         "--depth",
-        type=_nonnegative_int,
+        type=depth_type,
         default=None,
         help="N of fixed-depth truncation",
     )
@@ -138,7 +241,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     render.add_argument(
         "--start-depth",
-        type=_nonnegative_int,
+        type=depth_type,
         default=5,
         help="deterministic bounces before roulette (default 5)",
     )
@@ -158,8 +261,10 @@ def _parser() -> argparse.ArgumentParser:
         help="smallest probability of tracing a shadow ray (default 0.1)",
     )
     render.add_argument(
-        "--exposure", type=float, default=0.0, help="preview exposure in stops"
-    )
+        "--exposure", type=_real, default=0.0,
+        help=f"exposure of the PNG preview in stops, a finite number in "
+        f"[-{MAX_EXPOSURE:g}, {MAX_EXPOSURE:g}]",
+    )  # fmt: skip
     render.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
     test = sub.add_parser(
@@ -169,11 +274,10 @@ def _parser() -> argparse.ArgumentParser:
         "against the closed form: unbiased estimators must not be rejected, "
         "truncated ones must show their predicted bias. Exit status 0 when every "
         "test passes, 1 otherwise.",
+        formatter_class=_HelpFormatter,
     )
     test.add_argument("config", help="a TOML config file or an embedded config name")
-    test.add_argument("--samples", type=_positive_int, default=None)
-    test.add_argument("--seed", type=_seed, default=None)
-    test.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    _add_overrides(test, samples_type)
 
     calibrate = sub.add_parser(
         "calibrate",
@@ -184,6 +288,7 @@ def _parser() -> argparse.ArgumentParser:
         "sample count for FixedDepth(N) rows (exact bias), and the measured rate "
         "of heavy-tailed rows (not testable). Writes results.json, results.csv "
         "and plots.",
+        formatter_class=_HelpFormatter,
     )
     calibrate.add_argument("config", help="a TOML config file or an embedded name")
     calibrate.add_argument(
@@ -194,9 +299,9 @@ def _parser() -> argparse.ArgumentParser:
         "--samples", type=_integer(2), default=None,
         help="samples per replication (default: the config's)",
     )  # fmt: skip
-    calibrate.add_argument("--seed", type=_seed, default=None)
+    _add_overrides(calibrate, None, quiet=False)
     calibrate.add_argument(
-        "--alpha", type=float, default=0.05,
+        "--alpha", type=_real, default=0.05,
         help="level of the replicated test (default 0.05)",
     )  # fmt: skip
     calibrate.add_argument("--out", "-o", type=Path, default=None,
@@ -209,7 +314,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Per-pixel or per-block z-tests of two images (or an image and "
         "a reference without error bars), with Holm (family-wise) or "
         "Benjamini-Hochberg (false discovery rate) correction. Writes the p-value "
-        "map and histogram; exit 0 when the images agree, 1 when they differ.",
+        "map and histogram; exit 0 when the images agree, 1 when they differ or "
+        "the evidence is inconclusive, 2 on bad input.",
+        formatter_class=_HelpFormatter,
     )
     compare.add_argument("image", type=Path, help="EXR with stderr.R/G/B channels")
     compare.add_argument(
@@ -221,9 +328,19 @@ def _parser() -> argparse.ArgumentParser:
         default=1,
         help="test blocks of BxB pixels (default 1: every pixel)",
     )
-    compare.add_argument("--alpha", type=float, default=1e-3)
-    compare.add_argument("--correction", choices=("holm", "bh"), default="holm")
-    compare.add_argument("--out", "-o", type=Path, default=Path("runs/compare"))
+    compare.add_argument(
+        "--alpha", type=_real, default=1e-3,
+        help="family-wise error rate (holm) or false discovery rate (bh), in (0, 1); "
+        "also the level of the KS uniformity check of the p-values",
+    )  # fmt: skip
+    compare.add_argument(
+        "--correction", choices=("holm", "bh"), default="holm",
+        help="multiple-testing correction: Holm (family-wise) or Benjamini-Hochberg",
+    )  # fmt: skip
+    compare.add_argument(
+        "--out", "-o", type=Path, default=Path("runs/compare"),
+        help="output folder of the p-value map, histogram and results.json",
+    )  # fmt: skip
     return parser
 
 
@@ -258,16 +375,54 @@ def _render_policy(args):
     return t.ThroughputRoulette(args.start_depth, args.max_survival)
 
 
+#: The EXR attribute of an image rendered with one sample per pixel.
+UNDEFINED_VARIANCE = "undefined: 1 sample per pixel (no variance or stderr channels)"
+
+
+def _printable(text: str) -> str:
+    """``text`` with control and other unprintable characters escaped, for the
+    terminal (a config's description is data: it must not move the cursor)."""
+    return "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)
+
+
+def _output_file(path: Path, what: str) -> None:
+    """Refuse an output file that cannot be written, before any work (exit 2)."""
+    from mcrender.io import results
+
+    try:
+        results.check_output_file(path, what)
+    except results.OutputError as err:
+        raise _BadInput(str(err)) from None
+
+
+def _check_resolution(cam, name: str) -> None:
+    """Refuse, before any work, an image too large to render in this memory."""
+    from mcrender import limits
+
+    try:
+        limits.check_image(cam.width, cam.height, name)
+    except ValueError as err:
+        raise _BadInput(str(err)) from None
+
+
 def _render(args) -> int:
     from mcrender import __version__, termination
     from mcrender.estimators import path
-    from mcrender.io import exr, images
     from mcrender.render import render
     from mcrender.scenes import mesh
 
+    # --- every check before any work ------------------------------------------------
     out = args.output
     if out.suffix.lower() != ".exr":
         raise _BadInput(f"--output must be an .exr file, got {str(out)!r}")
+    preview = out.with_suffix(".png")
+    _output_file(out, "--output")
+    _output_file(preview, "--output's PNG preview")
+    if abs(args.exposure) > MAX_EXPOSURE:
+        raise _BadInput(
+            f"--exposure must lie in [-{MAX_EXPOSURE:g}, {MAX_EXPOSURE:g}] stops, "
+            f"got {args.exposure:g}"
+        )
     if args.mis != "none" and not args.nee:
         raise _BadInput("--mis needs --nee")
     policy = _render_policy(args)
@@ -277,6 +432,9 @@ def _render(args) -> int:
         raise _BadInput(f"{args.scene}: the scene has no camera (camera.json)")
     if args.width or args.height:
         cam = cam.with_resolution(args.width or cam.width, args.height or cam.height)
+        _check_resolution(cam, "--width/--height")
+    else:
+        _check_resolution(cam, f"{args.scene}: the camera's resolution")
     if args.nee and not bool(loaded.scene.light_pmf.sum() > 0):
         raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
     shadow = _render_shadow(args)
@@ -323,12 +481,8 @@ def _render(args) -> int:
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
-    exr.write_exr(out, image.rgb, variance=image.variance, stderr=image.stderr,
-                  extra={"rays_per_sample": image.rays_map.astype("float32"),
-                         "luminance.stderr": image.stderr_y.astype("float32")},
-                  attributes=attributes)  # fmt: skip
-    preview = out.with_suffix(".png")
-    images.write_png_preview(preview, image.rgb, exposure=args.exposure)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _write_exr_and_preview(out, image, attributes, exposure=args.exposure)
     mean = image.rgb.reshape(-1, 3).mean(axis=0)
     print(
         f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {options.label}, "
@@ -341,8 +495,34 @@ def _render(args) -> int:
         f"{image.rays_per_sample:.2f} rays/path"
     )
     print(f"  image mean RGB = ({mean[0]:.4f}, {mean[1]:.4f}, {mean[2]:.4f})")
+    if image.spp < 2:
+        print("  1 sample per pixel: the per-pixel variance is undefined (not written)")
     print(f"wrote {out} and {preview}")
     return 0
+
+
+def _write_exr_and_preview(path: Path, image, attributes: dict, exposure=0.0) -> None:
+    """An image's EXR (RGB, per-pixel variance and standard errors, rays per sample;
+    settings as attributes) and its sRGB PNG preview beside it.
+
+    With one sample per pixel the per-pixel variance is undefined (0/0): the mean is
+    written, the variance and stderr channels are left out and the attribute
+    ``variance`` says why, so a reader sees "no error bars", never a NaN or a
+    made-up 0.
+    """
+    import numpy as np
+
+    from mcrender.io import exr, images
+
+    extra = {"rays_per_sample": image.rays_map.astype(np.float32)}
+    statistics = {}
+    if image.spp >= 2:
+        statistics = {"variance": image.variance, "stderr": image.stderr}
+        extra["luminance.stderr"] = image.stderr_y.astype(np.float32)
+    else:
+        attributes = {**attributes, "variance": UNDEFINED_VARIANCE}
+    exr.write_exr(path, image.rgb, **statistics, extra=extra, attributes=attributes)
+    images.write_png_preview(path.with_suffix(".png"), image.rgb, exposure=exposure)
 
 
 def embedded_configs() -> list[str]:
@@ -369,7 +549,7 @@ def _fmt(value, spec: str) -> str:
 
 def _format_table(rows: list[dict]) -> str:
     header = ("configuration", "mean ± stderr", "exact L", "bias", "p", "verdict",
-              "rays/s.", "variance", "efficiency")  # fmt: skip
+              "rays/sample", "variance", "efficiency")  # fmt: skip
     lines = []
     for r in rows:
         verdict = r["verdict"]
@@ -399,6 +579,7 @@ def _run(args) -> int:
 
     cfg = _load_config(args.config).with_overrides(args.samples, args.seed)
     out_dir = args.out if args.out is not None else Path("runs") / cfg.name
+    results.check_output_dir(out_dir, "output folder")  # before any work
 
     from tqdm import tqdm
 
@@ -417,8 +598,9 @@ def _run(args) -> int:
         result = runner.run_experiment(cfg, on_samples=bar.update)
     for row in result.rows:
         row["alpha_per_row"] = result.metadata["alpha_per_row"]
-    with results.atomic_directory(out_dir) as tmp:
-        (tmp / "config.toml").write_text(config.to_toml(cfg.raw), encoding="utf-8")
+    with results.atomic_directory(out_dir, "run") as tmp:
+        resolved = {"name": cfg.name, **cfg.raw}  # rerunning it reproduces the run
+        (tmp / "config.toml").write_text(config.to_toml(resolved), encoding="utf-8")
         results.write_json(tmp / "results.json", {
             "metadata": result.metadata,
             "results": result.rows,
@@ -455,7 +637,7 @@ def _run(args) -> int:
             plotted = plots.mcmc_efficiency(
                 result.rows, tmp / "mcmc_efficiency", title=title
             )
-    print(f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name)
+    print(f"{cfg.name}: {_printable(cfg.description)}" if cfg.description else cfg.name)
     print(_format_table(result.rows))
     for entry in result.fits:  # [plot] fit = true: posterior q* per roulette sweep
         fit = entry.get("fit")
@@ -558,6 +740,7 @@ def _calibrate(args) -> int:
     for warning in warnings:
         print(f"mcrender: warning: {warning}", file=sys.stderr)
     out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
+    results.check_output_dir(out_dir, "output folder")  # before any work
     total = calibration.total_samples(cfg, args.replications, samples)
     if total == 0:
         raise _BadInput(f"{cfg.source}: no analytic scene to calibrate on")
@@ -568,7 +751,7 @@ def _calibrate(args) -> int:
             cfg, args.replications, samples, args.alpha, args.seed,
             on_samples=bar.update,
         )  # fmt: skip
-    with results.atomic_directory(out_dir) as tmp:
+    with results.atomic_directory(out_dir, "calibrate") as tmp:
         results.write_json(tmp / "results.json", {
             "metadata": res.metadata, "results": res.rows, "power": res.power,
             "p_values": res.p_values,
@@ -590,15 +773,29 @@ def _compare(args) -> int:
     from mcrender.io import exr, plots, results
     from mcrender.stats import image_tests
 
+    if not 0.0 < args.alpha < 1.0:
+        raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
+    results.check_output_dir(args.out, "--out")  # before any work
     a = exr.read_exr(args.image)
     b = exr.read_exr(args.reference)
     if a.stderr is None:
         raise _BadInput(
-            f"{args.image}: no stderr.R/G/B channels (render it with "
-            "mcrender, or give it as the reference)"
+            f"{args.image}: no stderr.R/G/B channels (render it with mcrender with 2 "
+            "samples per pixel or more, or give it as the reference)"
         )
-    if not 0.0 < args.alpha < 1.0:
-        raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
+    if a.rgb.shape != b.rgb.shape:
+        raise _BadInput(
+            f"{args.image} is {a.rgb.shape[1]}x{a.rgb.shape[0]} pixels, "
+            f"{args.reference} {b.rgb.shape[1]}x{b.rgb.shape[0]}: nothing to compare"
+        )
+    for path, image in ((args.image, a), (args.reference, b)):
+        try:
+            image_tests.check_image(image.rgb, image.stderr, str(path))
+            se_y = image.channels.get("luminance.stderr")
+            if se_y is not None:
+                image_tests.check_image(se_y, se_y, f"{path}: luminance.stderr")
+        except ValueError as err:
+            raise _BadInput(str(err)) from None
     try:
         test = image_tests.compare_images(
             a.rgb, a.stderr, b.rgb, b.stderr, block=args.block, alpha=args.alpha,
@@ -607,34 +804,38 @@ def _compare(args) -> int:
         )  # fmt: skip
     except ValueError as err:
         raise _BadInput(str(err)) from None
-    with results.atomic_directory(args.out) as tmp:
+    with results.atomic_directory(args.out, "compare") as tmp:
         plots.heat_map(
             -np.log10(np.maximum(test.p_values, 1e-300)),
             tmp / "p_value_map.png",
             "-log10 p per block (bright: disagree)",
         )
         plots.p_value_histogram(
-            test.p_values, tmp / "p_value_histogram.png", test.summary()
+            test.tested, tmp / "p_value_histogram.png", test.summary()
         )
         results.write_json(tmp / "results.json", {
             "image": str(args.image), "reference": str(args.reference),
             "block": test.block, "alpha": test.alpha, "correction": test.correction,
-            "reject": test.reject, "rejected_blocks": int(test.rejected.sum()),
-            "blocks": int(test.p_values.size), "ks_statistic": test.ks_statistic,
-            "ks_p_value": test.ks_p_value,
+            "verdict": test.verdict, "reject": test.reject,
+            "rejected_blocks": int(test.rejected.sum()),
+            "blocks": int(test.p_values.size), "exact_blocks": int(test.exact.sum()),
+            "ks_statistic": test.ks_statistic, "ks_p_value": test.ks_p_value,
+            "ks_reject": test.ks_reject,
         })  # fmt: skip
     print(test.summary())
     print(f"wrote p_value_map.png, p_value_histogram.png, results.json to {args.out}/")
-    return 1 if test.reject else 0
+    return 0 if test.verdict == "agree" else 1
 
 
 def _write_image(path: Path, image, row: dict, cfg) -> None:
-    """EXR (RGB, variance, stderr, rays per sample; settings as attributes), a PNG
-    preview, and heat maps of the variance and of the rays spent per pixel."""
+    """EXR and PNG preview (:func:`_write_exr_and_preview`), and heat maps of the
+    variance (where defined: 2 samples per pixel or more) and of the rays spent per
+    pixel."""
     import numpy as np
 
     from mcrender import __version__
-    from mcrender.io import exr, images, plots
+    from mcrender.io import plots
+    from mcrender.types import LUMINANCE
 
     attributes = {
         "mcrender_version": __version__,
@@ -644,20 +845,14 @@ def _write_image(path: Path, image, row: dict, cfg) -> None:
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
-    exr.write_exr(path, image.rgb, variance=image.variance, stderr=image.stderr,
-                  extra={"rays_per_sample": image.rays_map.astype(np.float32),
-                         "luminance.stderr": image.stderr_y.astype(np.float32)},
-                  attributes=attributes)  # fmt: skip
-    images.write_png_preview(path.with_suffix(".png"), image.rgb)
-    from mcrender.types import LUMINANCE
-
-    y_variance = image.variance @ np.asarray(LUMINANCE)
-    plots.heat_map(
-        y_variance,
-        path.with_suffix(".variance.png"),
-        "per-sample variance of the pixel luminance (log scale)",
-        log=True,
-    )
+    _write_exr_and_preview(path, image, attributes)
+    if image.spp >= 2:
+        plots.heat_map(
+            image.variance @ np.asarray(LUMINANCE),
+            path.with_suffix(".variance.png"),
+            "per-sample variance of the pixel luminance (log scale)",
+            log=True,
+        )
     plots.heat_map(
         image.rays_map,
         path.with_suffix(".rays.png"),
@@ -665,33 +860,43 @@ def _write_image(path: Path, image, row: dict, cfg) -> None:
     )
 
 
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    """Run the command line; return the exit status (2: bad input, nothing done)."""
     from mcrender.config import ConfigError
     from mcrender.io.exr import ImageError
+    from mcrender.io.results import OutputError
     from mcrender.scenes import SceneError
 
+    commands = {"run": _run, "render": _render, "test": _test, "compare": _compare,
+                "calibrate": _calibrate}  # fmt: skip
+    args = _parser().parse_args(argv)
+    previous = _install(signal.SIGTERM, _on_sigterm)
     try:
-        if args.command == "run":
-            return _run(args)
-        if args.command == "render":
-            return _render(args)
-        if args.command == "test":
-            return _test(args)
-        if args.command == "compare":
-            return _compare(args)
-        if args.command == "calibrate":
-            return _calibrate(args)
-    except _BadInput as err:
-        print(f"mcrender: error: {err}", file=sys.stderr)
+        return commands[args.command](args)
+    except (_BadInput, ConfigError, SceneError, ImageError, OutputError) as err:
+        print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (ConfigError, SceneError, ImageError) as err:
-        print(f"mcrender: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    except _Terminated:
+        print("mcrender: terminated; nothing was written", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("mcrender: interrupted; nothing was written", file=sys.stderr)
-        return 130
-    return 1
+        return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _install(signum, handler):
+    """Install a signal handler (main thread only); return the previous one."""
+    try:
+        return signal.signal(signum, handler)
+    except ValueError:  # not the main thread (e.g. main() called from a thread)
+        return None
 
 
 if __name__ == "__main__":

@@ -45,11 +45,15 @@ Layout of a config::
 
 from __future__ import annotations
 
+import datetime
 import itertools
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+
+from mcrender import limits
 
 __all__ = [
     "ConfigError",
@@ -603,11 +607,13 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
         c.fail("scene", "missing ([scene] table with a type)")
     if "estimators" not in raw:
         c.fail("estimators", "missing (at least one [[estimators]] table)")
-    name = c.string(raw.get("name", Path(source).stem), "name")
+    name = experiment_name(c, raw)
     seed = c.integer(raw.get("seed", 0), "seed", 0)
     if seed >= 2**32:
         c.fail("seed", f"must be < 2**32, got {seed}")
     samples = c.integer(raw.get("samples", 100_000), "samples", 1)
+    if samples > limits.MAX_SAMPLES:
+        c.fail("samples", f"must be <= 2**53 (counts stay exact in float64), got {samples}")
     record_depth = c.integer(raw.get("record_depth", 8), "record_depth", 1)
     if record_depth > 64:
         c.fail("record_depth", f"must be <= 64, got {record_depth}")
@@ -672,6 +678,28 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
     )
 
 
+def experiment_name(c: _Checker, raw: dict) -> str:
+    """The experiment's name: a plain name, since it becomes the folder
+    ``runs/<name>`` (a path or ``..`` would put the output, and replace a folder,
+    elsewhere).  Without a ``name`` key, the config file's name made plain."""
+    if "name" not in raw:
+        return default_name(c.source)
+    try:
+        return limits.check_name(c.string(raw["name"], "name"))
+    except ValueError as err:
+        c.fail("name", str(err).removeprefix("name "))
+
+
+def default_name(source: str) -> str:
+    """A plain name from a config's file name: characters outside letters, digits and
+    ``-_.`` become ``_``, leading dots and underscores go, at most
+    :data:`mcrender.limits.MAX_NAME_LENGTH` characters; ``config`` if nothing is
+    left (e.g. for ``<config>`` text)."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(source).stem)
+    stem = stem.lstrip("._-")[: limits.MAX_NAME_LENGTH]
+    return stem if limits.is_plain_name(stem) else "config"
+
+
 def load(path: str | Path) -> ExperimentConfig:
     """Read and validate a config file (ConfigError names the file on any problem)."""
     path = Path(path)
@@ -685,34 +713,75 @@ def load(path: str | Path) -> ExperimentConfig:
 
 
 def to_toml(raw: dict) -> str:
-    """Write a parsed config back as TOML (the subset configs use)."""
+    """Write a parsed config back as TOML that parses to the same table.
+
+    ``tomllib.loads(to_toml(raw)) == raw`` for any table of TOML values (strings with
+    any character, including control characters and quotes, are escaped; keys that
+    are not bare are quoted; nested tables and arrays of tables get headers), so the
+    ``config.toml`` of an output folder reruns the run it records.
+    """
     lines: list[str] = []
-    tables = []
-    arrays = []
-    for k, v in raw.items():
-        if isinstance(v, dict):
-            tables.append((k, v))
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            arrays.append((k, v))
+    _toml_table(lines, (), raw)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _toml_table(lines: list[str], path: tuple[str, ...], table: dict) -> None:
+    """Append ``table`` (at dotted ``path``): its plain values, then its sub-tables
+    and arrays of tables under their own headers."""
+    nested = []
+    for k, v in table.items():
+        if not isinstance(k, str):
+            raise TypeError(f"TOML keys are strings, got {k!r}")
+        if isinstance(v, dict) or _is_table_array(v):
+            nested.append((k, v))
         else:
-            lines.append(f"{k} = {_toml_value(v)}")
-    for k, v in tables:
-        lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
-    for k, entries in arrays:
-        for entry in entries:
-            lines += ["", f"[[{k}]]"]
-            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in entry.items()]
-    return "\n".join(lines) + "\n"
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    for k, v in nested:
+        header = ".".join(_toml_key(p) for p in (*path, k))
+        for entry in [v] if isinstance(v, dict) else v:
+            lines += ["", f"[[{header}]]" if isinstance(v, list) else f"[{header}]"]
+            _toml_table(lines, (*path, k), entry)
+
+
+def _is_table_array(v) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n",
+                 "\f": "\\f", "\r": "\\r"}  # fmt: skip
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string: quotes, backslashes and control characters escaped."""
+    out = []
+    for ch in text:
+        if ch in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
 
 
 def _toml_value(v) -> str:
+    """One TOML value (inline tables for dicts inside arrays)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
-        return repr(v)
+        return repr(v)  # inf, -inf, nan and exponents are TOML floats too
     if isinstance(v, str):
-        escaped = v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-        return f'"{escaped}"'
+        return _toml_string(v)
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        items = (f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items())
+        return "{" + ", ".join(items) + "}"
+    if isinstance(v, datetime.date | datetime.time):
+        return v.isoformat()
     raise TypeError(f"cannot write {type(v).__name__} as TOML")

@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 import mcrender
+from mcrender import limits
 from mcrender.config import ConfigError, ExperimentConfig
 from mcrender.estimators import area as area_estimator
 from mcrender.scenes import SceneError, analytic
@@ -90,7 +91,11 @@ def query_ray(cfg: ExperimentConfig) -> Ray:
 
 
 def total_samples(cfg: ExperimentConfig) -> int:
-    """Samples the experiment takes (a pixel of an image counts as a query)."""
+    """Samples the experiment takes (a pixel of an image counts as a query).
+
+    Called before any work: it also refuses (ConfigError) an image too large for the
+    memory (:func:`mcrender.limits.check_image`).  A Python int: counts beyond 2^31
+    are fine (the harness addresses samples with 64-bit indices)."""
     if getattr(cfg, "kind", None) == "mcmc-study":
         from mcrender.mcmc import study
 
@@ -105,6 +110,12 @@ def total_samples(cfg: ExperimentConfig) -> int:
                 raise ConfigError(cfg.source, "scene.path", str(err)) from None
             queries = cam.width * cam.height
             if scene_cfg.pixel is None:
+                try:  # refused before any work, with the memory figure
+                    limits.check_image(
+                        cam.width, cam.height, "scene.width/height", cfg.record_depth
+                    )
+                except ValueError as err:
+                    raise ConfigError(cfg.source, "scene", str(err)) from None
                 total += (scene_cfg.spp or cfg.samples) * queries * len(cfg.estimators)
                 continue
             queries = 1

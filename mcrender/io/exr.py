@@ -40,17 +40,17 @@ half-written image, nor destroys the previous one.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, BinaryIO, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import OpenEXR
+
+from mcrender.io.atomic import atomic_file
 
 __all__ = [
     "ATTRIBUTE_SCHEMA",
@@ -108,57 +108,6 @@ class ExrImage(NamedTuple):
     stderr: np.ndarray | None
     channels: dict[str, np.ndarray]
     attributes: dict[str, Any]
-
-
-# --- Atomic files ---------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def atomic_file(path: str | os.PathLike) -> Iterator[BinaryIO]:
-    """Yield a binary stream whose content replaces ``path`` only on success.
-
-    The stream writes to a hidden temporary file in the destination folder (so
-    :func:`os.replace` is an atomic rename on the same file system), created with
-    the permissions a plain ``open`` would give.  On success it is flushed, synced
-    and renamed onto ``path``; if the body raises, it is deleted and ``path`` is
-    left untouched.
-
-    Args:
-        path: destination file; its folder must exist.
-
-    Yields:
-        The open binary stream.
-
-    Raises:
-        FileNotFoundError: the destination folder does not exist.
-        IsADirectoryError: ``path`` is a directory.
-    """
-    target = Path(path)
-    folder = target.parent
-    if not folder.is_dir():
-        raise FileNotFoundError(
-            f"cannot write {target}: folder {folder} does not exist"
-        )
-    if target.is_dir():
-        raise IsADirectoryError(f"cannot write {target}: it is a directory")
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    while True:
-        tmp = folder / f".{target.name}.{uuid.uuid4().hex[:12]}.tmp"
-        try:
-            fd = os.open(tmp, flags, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            yield stream
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 # --- Validation -------------------------------------------------------------------

@@ -1,24 +1,39 @@
 """Result files: ``config.toml``, ``results.json`` and a tidy ``results.csv``.
 
-An output directory is written *atomically*: everything goes to a fresh sibling
-directory which replaces ``DIR`` only once every file is complete, so a failed or
-interrupted run never leaves a half-written ``DIR`` and never destroys the previous
-results.  Files are plain data (TOML, JSON, CSV): nothing is pickled.
+An output directory is written *atomically* (:mod:`mcrender.io.atomic`): everything
+goes to a fresh sibling directory which replaces ``DIR`` only once every file is
+complete, so a failed or interrupted run never leaves a half-written ``DIR`` and never
+destroys the previous results; and ``DIR`` is replaced only if it holds a previous
+mcrender output (its ``.mcrender-output`` marker).  Files are plain data (TOML, JSON,
+CSV): nothing is pickled.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
-import os
-import shutil
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["CSV_COLUMNS", "atomic_directory", "write_csv", "write_json", "read_json"]
+from mcrender.io.atomic import (
+    MARKER,
+    OutputError,
+    atomic_directory,
+    check_output_dir,
+    check_output_file,
+)
+
+__all__ = [
+    "CSV_COLUMNS",
+    "MARKER",
+    "OutputError",
+    "atomic_directory",
+    "check_output_dir",
+    "check_output_file",
+    "write_csv",
+    "write_json",
+    "read_json",
+]
 
 #: Columns of results.csv, in order (empty where not applicable).
 CSV_COLUMNS = (
@@ -34,27 +49,6 @@ CSV_COLUMNS = (
     "finite_variance_theory", "efficiency_rays_theory", "scene_label", "variant",
     "light_selection", "image", "label", "shadow_threshold", "shadow_floor",
 )  # fmt: skip
-
-
-@contextlib.contextmanager
-def atomic_directory(target: str | Path) -> Iterator[Path]:
-    """Yield a temporary directory that replaces ``target`` on success only."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = None
-    if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-        old.rmdir()
-        os.replace(target, old)
-    os.replace(tmp, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def _clean(value):

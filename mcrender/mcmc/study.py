@@ -146,7 +146,7 @@ def parse(raw: dict, source: str) -> StudyConfig:
     """Validate a parsed TOML table as a study config (ConfigError names the key)."""
     c = config_lib._Checker(source)
     c.keys(raw, _TOP, "")
-    name = c.string(raw.get("name", Path(source).stem), "name")
+    name = config_lib.experiment_name(c, raw)
     description = c.string(raw.get("description", ""), "description")
     seed = c.integer(raw.get("seed", 0), "seed", 0)
     if seed >= 2**32:

@@ -34,6 +34,9 @@ __all__ = [
     "SampleKey",
     "BLOCKS_PER_BOUNCE",
     "make_key",
+    "wide_key",
+    "offset_key",
+    "split_index",
     "seed_from_key",
     "uniforms",
     "hash4",
@@ -54,12 +57,72 @@ class SampleKey(NamedTuple):
 
 
 def make_key(seed, query, sample) -> SampleKey:
-    """Build a :class:`SampleKey` from integers (traced or not)."""
+    """Build a :class:`SampleKey` from integers (traced or not).
+
+    A Python int ``sample`` may be any index in [0, 2^64): from 2^32 on, it is
+    addressed as :func:`wide_key` does.
+    """
+    if isinstance(sample, int) and not 0 <= sample < 2**32:
+        if not 0 <= sample < 2**64:
+            raise ValueError(f"a sample index lies in [0, 2**64), got {sample}")
+        high, low = split_index(sample)
+        return wide_key(seed, query, high, low)
     return SampleKey(
         jnp.asarray(seed, dtype=_U32),
         jnp.asarray(query, dtype=_U32),
         jnp.asarray(sample, dtype=_U32),
     )
+
+
+def split_index(index: int) -> tuple[np.uint32, np.uint32]:
+    """A sample index in [0, 2^64) as its (high, low) uint32 words."""
+    index = int(index)
+    if not 0 <= index < 2**64:
+        raise ValueError(f"a sample index lies in [0, 2**64), got {index}")
+    return np.uint32(index >> 32), np.uint32(index & 0xFFFFFFFF)
+
+
+def _wide_seed(seed, sample_high):
+    """The seed word of the samples whose index has high word ``sample_high``.
+
+    The seed itself for indices below 2^32, so every address there is unchanged (and
+    results bit-identical to 32-bit indices); above, a hash of (seed, high word), so
+    each block of 2^32 samples reads a stream as independent as another seed's.  (It
+    equals some other seed's stream with probability 2^-32: the same as two seeds
+    drawn at random.)
+    """
+    mixed = hash4(seed, sample_high, _U32(0x5A3C96E1), _U32(0x2545F491))[0]
+    return jnp.where(sample_high == _U32(0), seed, mixed)
+
+
+def wide_key(seed, query, sample_high, sample_low) -> SampleKey:
+    """The :class:`SampleKey` of 64-bit sample index ``high * 2^32 + low``.
+
+    Sample counts beyond 2^32 (a reference image takes 10^10 samples and more) need
+    more address bits than the hash's sample word: the high word goes into the seed
+    word (:func:`_wide_seed`), the low word into the sample word.
+    """
+    seed = jnp.asarray(seed, dtype=_U32)
+    high = jnp.asarray(sample_high, dtype=_U32)
+    return SampleKey(
+        _wide_seed(seed, high),
+        jnp.asarray(query, dtype=_U32),
+        jnp.asarray(sample_low, dtype=_U32),
+    )
+
+
+def offset_key(seed, query, first: tuple, offset) -> SampleKey:
+    """The key of sample ``first + offset``: ``first`` a 64-bit index as (high, low)
+    uint32 words, ``offset`` a non-negative int32 below 2^31 (traced or not).
+
+    The low word wraps and carries into the high word, so a batch of samples may
+    straddle a multiple of 2^32; for ``first + offset < 2^32`` this is
+    ``make_key(seed, query, first + offset)``.
+    """
+    first_high, first_low = (jnp.asarray(w, dtype=_U32) for w in first)
+    low = first_low + jnp.asarray(offset).astype(_U32)  # wraps modulo 2^32
+    high = first_high + (low < first_low).astype(_U32)
+    return wide_key(seed, query, high, low)
 
 
 def seed_from_key(key: jax.Array) -> jax.Array:

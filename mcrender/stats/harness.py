@@ -44,7 +44,7 @@ import numpy as np
 
 from mcrender import types
 from mcrender.estimators.core import sample
-from mcrender.sampling.streams import SampleKey
+from mcrender.sampling.streams import offset_key, split_index
 from mcrender.stats import moments as mom
 from mcrender.types import Estimator, Ray
 
@@ -55,6 +55,8 @@ LUMINANCE = types.LUMINANCE
 
 DEFAULT_CHUNK = 1 << 20
 DEFAULT_LANES = 1 << 12
+#: Most samples per compiled call: sample offsets inside a chunk are int32.
+MAX_CHUNK = 1 << 30
 TEAM = 8
 #: At most this many chunks run at once (see :func:`run`).
 MAX_WORKERS = 8
@@ -263,7 +265,7 @@ def _fresh(estimator, scene, params, seed, first_sample):
     seed = jnp.asarray(seed, jnp.uint32)
 
     def fresh(origin, direction, qid, s):
-        key = SampleKey(seed, qid, (first_sample + s).astype(jnp.uint32))
+        key = offset_key(seed, qid, first_sample, s)
         return estimator.init(key, scene, Ray(origin, direction), params)
 
     return jax.vmap(fresh, in_axes=-1, out_axes=-1)
@@ -530,7 +532,7 @@ def _as_rays(rays: Ray) -> Ray:
 
 def _plan(n_queries: int, n: int, chunk: int, lanes: int):
     """Queries per block, samples per chunk and lanes per query."""
-    samples_per_chunk = max(1, min(n, chunk))
+    samples_per_chunk = max(1, min(n, chunk, MAX_CHUNK))
     queries_per_block = max(1, min(n_queries, chunk // samples_per_chunk, lanes))
     group = max(1, min(samples_per_chunk, lanes // queries_per_block))
     team = min(TEAM, group)
@@ -599,7 +601,7 @@ def run(
                 block,
                 ids,
                 np.int32(nq),
-                np.int32(s0),
+                split_index(s0),  # 64-bit first sample index as (high, low)
                 np.int32(ns),
                 seed,
                 params,
@@ -696,7 +698,7 @@ def samples(
         int(record_depth),
         scene,
         rays,
-        np.int32(first_sample),
+        split_index(first_sample),
         np.int32(n),
         np.uint32(seed),
         params,
@@ -707,7 +709,7 @@ def samples(
 @functools.partial(jax.jit, static_argnums=(0, 1, 8))
 def _samples(estimator, record_depth, scene, rays, first, _n, seed, params, n):
     def one(q, ray_o, ray_d, s):
-        key = SampleKey(seed, q.astype(jnp.uint32), (first + s).astype(jnp.uint32))
+        key = offset_key(seed, q.astype(jnp.uint32), first, s)
         return sample(estimator, key, scene, Ray(ray_o, ray_d), params, record_depth)
 
     per_query = jax.vmap(one, in_axes=(None, None, None, 0))

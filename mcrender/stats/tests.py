@@ -76,6 +76,23 @@ class TestResult(NamedTuple):
     exact: Any
     method: str
 
+    def __repr__(self) -> str:
+        """Plain Python numbers (``0.5``, ``False``, lists for arrays), not
+        ``np.float64(0.5)`` and ``np.False_``: the repr is read by people."""
+        fields = ", ".join(f"{k}={_plain(v)!r}" for k, v in self._asdict().items())
+        return f"TestResult({fields})"
+
+    __str__ = __repr__
+
+
+def _plain(value):
+    """numpy scalars and arrays as Python scalars and (nested) lists."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
 
 class Diagnostics(NamedTuple):
     """Whether the error bars of an estimate can be trusted.

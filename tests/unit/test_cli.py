@@ -111,8 +111,8 @@ def test_bad_command_line_values_exit_2(capsys):
 
 def test_failed_run_keeps_previous_results(tmp_path):
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "results.csv").write_text("old")
+    with results.atomic_directory(out) as tmp:  # a previous output (with its marker)
+        (tmp / "results.csv").write_text("old")
     with pytest.raises(RuntimeError):
         with results.atomic_directory(out) as tmp:
             (tmp / "results.csv").write_text("half")
