@@ -737,10 +737,10 @@ def _calibrate(args) -> int:
         warnings = calibration.check_arguments(args.replications, samples, args.alpha)
     except ValueError as err:
         raise _BadInput(str(err)) from None
-    for warning in warnings:
-        print(f"mcrender: warning: {warning}", file=sys.stderr)
     out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
     results.check_output_dir(out_dir, "output folder")  # before any work
+    for warning in warnings:
+        print(f"mcrender: warning: {warning}", file=sys.stderr)
     total = calibration.total_samples(cfg, args.replications, samples)
     if total == 0:
         raise _BadInput(f"{cfg.source}: no analytic scene to calibrate on")

@@ -66,6 +66,9 @@ __all__ = [
     "to_toml",
 ]
 
+#: Largest config file read (a config is a page of TOML; this refuses a device or a
+#: huge file before reading it into memory).
+MAX_CONFIG_BYTES = 1 << 22
 SCENE_TYPES = ("furnace", "cap", "mesh")
 TERMINATIONS = ("fixed", "roulette", "throughput")
 PLOT_KINDS = (
@@ -598,6 +601,8 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(source, "", f"invalid TOML: {err}") from None
+    except RecursionError:  # tomllib recurses into nested arrays and tables
+        raise ConfigError(source, "", "invalid TOML: nested too deeply") from None
     if raw.get("kind") == "mcmc-study":  # its own schema: mcrender.mcmc.study
         from mcrender.mcmc import study
 
@@ -704,6 +709,10 @@ def load(path: str | Path) -> ExperimentConfig:
     """Read and validate a config file (ConfigError names the file on any problem)."""
     path = Path(path)
     try:
+        if path.exists() and not path.is_file():
+            raise ConfigError(str(path), "", "not a regular file")
+        if path.exists() and path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(str(path), "", f"larger than {MAX_CONFIG_BYTES} bytes")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(str(path), "", "no such file") from None

@@ -154,17 +154,17 @@ def check_image(width, height, name: str, record_depth: int = 1) -> None:
     for value in (width, height):
         if not _is_int(value) or value < 1:
             raise ValueError(f"{name}: the resolution must be integers >= 1")
-    if width * height > MAX_PIXELS:
-        raise ValueError(
-            f"{name}: {width}x{height} has {width * height} pixels, more than the "
-            f"{MAX_PIXELS} an image can address"
-        )
     need = image_bytes(width, height, record_depth)
     have = available_memory()
     if have is not None and need > have:
         raise ValueError(
             f"{name}: a {width}x{height} image needs about {_gib(need)} of memory, "
             f"more than the {_gib(have)} available"
+        )
+    if width * height > MAX_PIXELS:
+        raise ValueError(
+            f"{name}: {width}x{height} has {width * height} pixels, more than the "
+            f"{MAX_PIXELS} an image can address"
         )
 
 

@@ -156,16 +156,12 @@ def check_output_dir(target: str | os.PathLike, what: str = "output folder") -> 
 
 def check_output_file(target: str | os.PathLike, what: str = "output file") -> Path:
     """Refuse, before any work, an output file path that cannot be written: a folder
-    or a symbolic link in its place, a missing parent folder, no permission."""
+    or a symbolic link in its place, a file where a folder of its path should be, no
+    permission.  Missing folders are fine (the caller creates them when writing)."""
     path = _absolute(target)
     if path.is_symlink() or (path.exists() and not path.is_file()):
         raise OutputError(f"{what} {target}: exists and is not a regular file")
-    if not path.parent.is_dir():
-        raise OutputError(f"{what} {target}: folder {path.parent} does not exist")
-    if not os.access(path.parent, os.W_OK | os.X_OK):
-        raise OutputError(
-            f"{what} {target}: cannot write in {path.parent} (permission denied)"
-        )
+    _check_parent(path, what)
     return path
 
 

@@ -411,6 +411,34 @@ def _check_exr_file(path: Path) -> None:
         raise ImageError(f"{path}: not an OpenEXR file (bad magic number)")
 
 
+def _check_pixel_memory(path: Path) -> None:
+    """Refuse, from the header alone, a file whose pixels cannot fit in memory (a
+    hostile or corrupt header can claim 10^9 x 10^9 pixels: reading would try to
+    allocate them)."""
+    from mcrender import limits
+
+    try:
+        exr = OpenEXR.File(str(path), header_only=True)
+        need = 0
+        for i in range(len(exr.parts)):
+            header = exr.header(i)
+            low, high = (np.asarray(v, np.int64) for v in header["dataWindow"])
+            width, height = (int(x) + 1 for x in high - low)
+            if width < 1 or height < 1:
+                raise ImageError(f"{path}: empty or negative data window")
+            need += width * height * max(1, len(header.get("channels", ()))) * 8
+    except ImageError:
+        raise
+    except Exception as e:  # OpenEXR raises RuntimeError; be robust to others
+        raise ImageError(f"{path}: cannot be read as OpenEXR ({e})") from e
+    have = limits.available_memory()
+    if have is not None and need > have:
+        raise ImageError(
+            f"{path}: its pixels need about {need / 2**30:.1f} GiB of memory, more "
+            f"than the {have / 2**30:.1f} GiB available"
+        )
+
+
 def read_exr(path: str | os.PathLike, *, layer: str | None = None) -> ExrImage:
     """Read an OpenEXR image written by :func:`write_exr` or by another renderer.
 
@@ -436,6 +464,7 @@ def read_exr(path: str | os.PathLike, *, layer: str | None = None) -> ExrImage:
     """
     path = Path(path)
     _check_exr_file(path)
+    _check_pixel_memory(path)
     try:
         exr = OpenEXR.File(str(path), separate_channels=True)
         parts = [(exr.header(i), exr.channels(i)) for i in range(len(exr.parts))]
