@@ -697,11 +697,11 @@ def experiment_name(c: _Checker, raw: dict) -> str:
 
 def default_name(source: str) -> str:
     """A plain name from a config's file name: characters outside letters, digits and
-    ``-_.`` become ``_``, leading dots and underscores go, at most
+    ``-_.`` become ``_``, leading and trailing ``._-`` go, at most
     :data:`mcrender.limits.MAX_NAME_LENGTH` characters; ``config`` if nothing is
     left (e.g. for ``<config>`` text)."""
     stem = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(source).stem)
-    stem = stem.lstrip("._-")[: limits.MAX_NAME_LENGTH]
+    stem = stem.strip("._-")[: limits.MAX_NAME_LENGTH]
     return stem if limits.is_plain_name(stem) else "config"
 
 

@@ -547,6 +547,25 @@ def _check(n: int, record_depth: int) -> None:
         raise ValueError(f"record_depth must be an integer >= 1, got {record_depth}")
 
 
+def _tasks(n_queries: int, n: int, qb: int, sc: int, scene, rays: Ray, seed, params):
+    """The chunks of a run, in merge order: (block, queries in it, samples in the
+    chunk, kernel arguments).  The first sample of a chunk is a 64-bit index, passed
+    as its (high, low) uint32 words: a run may take more than 2^32 samples."""
+    seed = np.uint32(seed)
+    tasks = []
+    for b, q0 in enumerate(range(0, n_queries, qb)):
+        nq = min(qb, n_queries - q0)
+        idx = np.minimum(np.arange(q0, q0 + qb), n_queries - 1)
+        block = Ray(rays.origin[idx], rays.direction[idx])
+        ids = jnp.asarray(idx, jnp.uint32)
+        for s0 in range(0, n, sc):
+            ns = min(sc, n - s0)
+            dynamic = (scene, block, ids, np.int32(nq), split_index(s0),
+                       np.int32(ns), seed, params)  # fmt: skip
+            tasks.append((b, nq, ns, dynamic))
+    return tasks
+
+
 def run(
     estimator: Estimator,
     scene,
@@ -566,8 +585,9 @@ def run(
         scene: a registered scene pytree.
         rays: query rays, ``origin``/``direction`` of shape [3] or [Q, 3].
         params: the estimator's traced parameters (e.g. ``PathParams``).
-        n: samples per query.
-        seed: stream seed (uint32); sample s of query q has address (seed, q, s).
+        n: samples per query (any count: indices are 64-bit).
+        seed: stream seed (uint32); sample s of query q has address (seed, q, s),
+            s a 64-bit index (:func:`mcrender.sampling.streams.wide_key`).
         record_depth: K rows of per-depth statistics (last row: depth >= K - 1).
         chunk: at most this many samples per compiled call (bounds the time between
             progress updates).  On the CPU, chunks run concurrently, one per core.
@@ -587,26 +607,7 @@ def run(
         if split > 1:
             qb, sc, group, team = _plan(n_queries, n, -(-sc // split), lanes)
     static = (estimator, int(record_depth), group, qb, team)
-    seed = np.uint32(seed)
-    tasks = []  # (block, queries in it, samples in the chunk, kernel arguments)
-    for b, q0 in enumerate(range(0, n_queries, qb)):
-        nq = min(qb, n_queries - q0)
-        idx = np.minimum(np.arange(q0, q0 + qb), n_queries - 1)
-        block = Ray(rays.origin[idx], rays.direction[idx])
-        ids = jnp.asarray(idx, jnp.uint32)
-        for s0 in range(0, n, sc):
-            ns = min(sc, n - s0)
-            dynamic = (
-                scene,
-                block,
-                ids,
-                np.int32(nq),
-                split_index(s0),  # 64-bit first sample index as (high, low)
-                np.int32(ns),
-                seed,
-                params,
-            )
-            tasks.append((b, nq, ns, dynamic))
+    tasks = _tasks(n_queries, n, qb, sc, scene, rays, seed, params)
     chunk_programs = _Chunk(static, tasks[0][3])
     compile_seconds = chunk_programs.compile_seconds
 
