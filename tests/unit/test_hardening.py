@@ -179,3 +179,22 @@ def test_test_result_repr_is_plain():
     y = tests.Moments(*(np.float64(v) for v in (100, 1.0, 2.0, 0.0, 4.0, 0.0, 2.0)))
     text = repr(tests.mean_test(y, 1.0))
     assert "np." not in text and "TestResult(" in text
+
+
+# --- what is bit-identical (README, "Using the library") ---------------------------
+
+
+def test_what_is_bit_identical():
+    """Per-sample values are layout-free, a repeated run is bit-identical, and runs
+    with other chunk/lane layouts agree to float32 rounding of the team sums."""
+    n = 3000
+    a = harness.run(ESTIMATOR, SCENE, RAY, PARAMS, n, seed=4)
+    b = harness.run(ESTIMATOR, SCENE, RAY, PARAMS, n, seed=4)
+    c = harness.run(ESTIMATOR, SCENE, RAY, PARAMS, n, seed=4, chunk=333, lanes=32)
+    for f, g in zip(a.estimate, b.estimate, strict=True):
+        np.testing.assert_array_equal(f, g)
+    assert a.estimate.count[0, 3] == c.estimate.count[0, 3] == n
+    np.testing.assert_allclose(c.estimate.mean, a.estimate.mean, rtol=1e-5)
+    x, _ = harness.samples(ESTIMATOR, SCENE, RAY, PARAMS, n, seed=4)
+    y = np.asarray(x[0], np.float64) @ np.asarray(harness.LUMINANCE)
+    np.testing.assert_allclose(a.estimate.mean[0, 3], y.mean(), rtol=1e-5)
