@@ -618,7 +618,7 @@ def loads(text: str, source: str = "<config>") -> ExperimentConfig:
         c.fail("seed", f"must be < 2**32, got {seed}")
     samples = c.integer(raw.get("samples", 100_000), "samples", 1)
     if samples > limits.MAX_SAMPLES:
-        c.fail("samples", f"must be <= 2**53 (counts stay exact in float64), got {samples}")
+        c.fail("samples", f"must be <= 2**53 (exact in float64), got {samples}")
     record_depth = c.integer(raw.get("record_depth", 8), "record_depth", 1)
     if record_depth > 64:
         c.fail("record_depth", f"must be <= 64, got {record_depth}")

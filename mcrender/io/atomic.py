@@ -102,7 +102,9 @@ def _read_marker(folder: Path) -> dict | None:
 def is_output_dir(folder: str | os.PathLike) -> bool:
     """True if ``folder`` is a real folder holding a valid mcrender output marker."""
     folder = Path(folder)
-    return folder.is_dir() and not folder.is_symlink() and _read_marker(folder) is not None
+    if not folder.is_dir() or folder.is_symlink():
+        return False
+    return _read_marker(folder) is not None
 
 
 def _check_parent(target: Path, what: str) -> None:
@@ -114,7 +116,9 @@ def _check_parent(target: Path, what: str) -> None:
     if not parent.is_dir():
         raise OutputError(f"{what} {target}: {parent} is not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"{what} {target}: cannot write in {parent} (permission denied)")
+        raise OutputError(
+            f"{what} {target}: cannot write in {parent} (permission denied)"
+        )
 
 
 def check_output_dir(target: str | os.PathLike, what: str = "output folder") -> Path:
@@ -143,7 +147,9 @@ def check_output_dir(target: str | os.PathLike, what: str = "output folder") -> 
         try:
             empty = not any(path.iterdir())
         except OSError as err:
-            raise OutputError(f"{what} {target}: cannot be read ({err.strerror})") from None
+            raise OutputError(
+                f"{what} {target}: cannot be read ({err.strerror})"
+            ) from None
         if not empty and _read_marker(path) is None:
             raise OutputError(
                 f"{what} {target}: the folder exists and holds no previous mcrender "
@@ -214,7 +220,8 @@ def clean_stale(folder: str | os.PathLike) -> list[Path]:
             if _read_marker(entry) is None and any(entry.iterdir()):
                 continue  # not provably ours
             original = folder / match["name"]
-            if match["tag"] == _OLD and not original.exists() and not original.is_symlink():
+            lost = not original.exists() and not original.is_symlink()
+            if match["tag"] == _OLD and lost:
                 os.replace(entry, original)
             else:
                 shutil.rmtree(entry)
@@ -314,7 +321,9 @@ def atomic_file(path: str | os.PathLike) -> Iterator[BinaryIO]:
     target = Path(path)
     folder = target.parent
     if not folder.is_dir():
-        raise FileNotFoundError(f"cannot write {target}: folder {folder} does not exist")
+        raise FileNotFoundError(
+            f"cannot write {target}: folder {folder} does not exist"
+        )
     if target.is_dir():
         raise IsADirectoryError(f"cannot write {target}: it is a directory")
     clean_stale(folder)

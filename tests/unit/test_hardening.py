@@ -139,7 +139,7 @@ def test_written_config_reproduces_the_run(tmp_path):
     assert cli.main(["run", str(out / "config.toml"), "-o", str(again), "-q"]) == 0
     first, second = (config.load(p / "config.toml") for p in (out, again))
     assert first.raw == second.raw and first.name == second.name == "odd_name"
-    rows = [results.read_json(p / "results.json")["results"] for p in (out, again)]
+    rows = [results.read_json(p / "results.json")["results"] for p in [out, again]]
     assert rows[0][0]["mean"] == rows[1][0]["mean"]
 
 
