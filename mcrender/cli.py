@@ -1,35 +1,72 @@
 """Command line: ``mcrender run [CONFIG] [--out DIR] [--samples N] [--seed S]``.
 
 Without CONFIG, ``mcrender run`` runs the embedded quickstart experiment.  Bad input
-(an unknown key, a wrong type, a value out of its domain, a missing file) is reported
-in one line naming the file and the key, with exit status 2 and nothing written.
+(an unknown key, a wrong type, a value out of its domain, a missing file, an output
+path that cannot be written or must not be replaced) is reported in one line naming
+the file and the key, with exit status 2, before any work and with nothing written.
+SIGTERM is handled like SIGINT (Ctrl-C): the outputs in progress are removed and the
+previous ones kept (exit status 143 and 130).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import signal
 import sys
 from pathlib import Path
 
 __all__ = ["main"]
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 128 + signal.SIGTERM
+#: Largest preview exposure in stops: 2**100 already saturates every pixel > 1e-30.
+MAX_EXPOSURE = 100.0
 
 
 class _BadInput(Exception):
     pass
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every cleanup for SIGINT runs for it too."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line errors of every other bad input: ``mcrender: error:
+    ...`` and exit status 2 (the usage is in ``--help``)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"mcrender: error: {self.prog}: {message}\n")
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each flag's default, except where there is none to show (None, the
+    False of an on/off flag) or its help already states it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if default is None or default is False or default == argparse.SUPPRESS:
+            return text
+        if "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
+def _int_text(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
 def _integer(low: int, high: int | None = None):
     """An argparse type: an integer in [low, high) with a clear message otherwise."""
 
     def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"must be an integer, got {text!r}"
-            ) from None
+        value = _int_text(text)
         if value < low:
             raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
         if high is not None and value >= high:
@@ -40,28 +77,71 @@ def _integer(low: int, high: int | None = None):
 
 
 _positive_int = _integer(1)
-_nonnegative_int = _integer(0)
 _seed = _integer(0, 2**32)
 
 
-def embedded_configs() -> list[str]:
-    """Names of the configs shipped inside the package."""
-    from mcrender import studies
+def _limited(check, what: str):
+    """An argparse type: an integer accepted by ``check(value, what)`` (a
+    :mod:`mcrender.limits` check, whose message states the bound)."""
 
-    return studies.embedded_configs()
+    def parse(text: str) -> int:
+        value = _int_text(text)
+        try:
+            return check(value, what)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+
+    return parse
+
+
+def _samples_type():
+    from mcrender import limits
+
+    return _limited(limits.check_samples, "the sample count")
+
+
+def _real(text: str) -> float:
+    """An argparse type: a finite number (NaN and infinities are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+def _add_overrides(parser, samples_type, quiet: bool = True) -> None:
+    """The flags that override a config's samples and seed, and --quiet."""
+    if samples_type is not None:
+        parser.add_argument(
+            "--samples", type=samples_type, default=None,
+            help="samples per configuration, up to 2**53 (default: the config's)",
+        )  # fmt: skip
+    parser.add_argument(
+        "--seed", type=_seed, default=None,
+        help="stream seed in [0, 2**32) (default: the config's)",
+    )  # fmt: skip
+    if quiet:
+        parser.add_argument(
+            "--quiet", "-q", action="store_true", help="no progress bar"
+        )
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="mcrender",
         description="Monte Carlo estimators of light transport: experiments and tests.",
+        formatter_class=_HelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    samples_type = _samples_type()
     run = sub.add_parser(
         "run",
         help="run an experiment config (default: the embedded quickstart)",
         description="Run an experiment config and write config.toml, results.json, "
         "results.csv and a plot into the output directory.",
+        formatter_class=_HelpFormatter,
     )
     run.add_argument(
         "config", nargs="?", default=None,
@@ -73,18 +153,10 @@ def _parser() -> argparse.ArgumentParser:
         "-o",
         type=Path,
         default=None,
-        help="output directory (default: runs/<name>)",
+        help="output directory (default: runs/<name>); an existing one is replaced "
+        "only if it holds a previous mcrender output",
     )
-    run.add_argument(
-        "--samples",
-        type=_positive_int,
-        default=None,
-        help="samples per configuration (overrides the config)",
-    )
-    run.add_argument(
-        "--seed", type=_seed, default=None, help="stream seed (overrides the config)"
-    )
-    run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    _add_overrides(run, samples_type)
 
     render = sub.add_parser(
         "render",
@@ -92,31 +164,45 @@ def _parser() -> argparse.ArgumentParser:
         description="Render SCENE (a built-in name such as cornell-box, a scene file "
         "or a folder) with the path estimator; writes an EXR with RGB, per-pixel "
         "variance and standard error, and a tone-mapped PNG preview beside it.",
+        formatter_class=_HelpFormatter,
     )
     render.add_argument(
         "scene", help="built-in scene name, OBJ/PLY/glTF file or folder"
     )
     render.add_argument(
-        "--spp", type=_positive_int, required=True, help="samples per pixel"
-    )
+        "--spp", type=samples_type, required=True,
+        help="samples per pixel (with 1, the per-pixel variance is undefined: the "
+        "EXR has no variance and stderr channels)",
+    )  # fmt: skip
     render.add_argument(
         "--output",
         "-o",
         type=Path,
         default=Path("image.exr"),
-        help="output EXR file (default: image.exr)",
+        help="output EXR file (default: image.exr); missing folders are created, "
+        "the PNG preview goes beside it",
     )
+    render.add_argument(
+        "--seed", type=_seed, default=0, help="stream seed in [0, 2**32)"
+    )
+    render.add_argument(
+        "--width", type=_positive_int, default=None,
+        help="image width in pixels (default: the scene camera's)",
+    )  # fmt: skip
+    render.add_argument(
+        "--height", type=_positive_int, default=None,
+        help="image height in pixels (default: the scene camera's)",
+    )  # fmt: skip
     render.add_argument(
         "--camera", type=Path, default=None, metavar="FILE",
         help="camera.json to render with (default: the camera.json beside the scene)",
     )  # fmt: skip
-    render.add_argument("--seed", type=_seed, default=0)
-    render.add_argument("--width", type=_positive_int, default=None)
-    render.add_argument("--height", type=_positive_int, default=None)
     _plugin_arguments(render)
     render.add_argument(
-        "--exposure", type=float, default=0.0, help="preview exposure in stops"
-    )
+        "--exposure", type=_real, default=0.0,
+        help=f"exposure of the PNG preview in stops, a finite number in "
+        f"[-{MAX_EXPOSURE:g}, {MAX_EXPOSURE:g}]",
+    )  # fmt: skip
     render.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
     test = sub.add_parser(
@@ -126,11 +212,10 @@ def _parser() -> argparse.ArgumentParser:
         "against the closed form: unbiased estimators must not be rejected, "
         "truncated ones must show their predicted bias. Exit status 0 when every "
         "test passes, 1 otherwise.",
+        formatter_class=_HelpFormatter,
     )
     test.add_argument("config", help="a TOML config file or an embedded config name")
-    test.add_argument("--samples", type=_positive_int, default=None)
-    test.add_argument("--seed", type=_seed, default=None)
-    test.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    _add_overrides(test, samples_type)
 
     calibrate = sub.add_parser(
         "calibrate",
@@ -141,6 +226,7 @@ def _parser() -> argparse.ArgumentParser:
         "sample count for FixedDepth(N) rows (exact bias), and the measured rate "
         "of heavy-tailed rows (not testable). Writes results.json, results.csv "
         "and plots.",
+        formatter_class=_HelpFormatter,
     )
     calibrate.add_argument("config", help="a TOML config file or an embedded name")
     calibrate.add_argument(
@@ -151,9 +237,9 @@ def _parser() -> argparse.ArgumentParser:
         "--samples", type=_integer(2), default=None,
         help="samples per replication (default: the config's)",
     )  # fmt: skip
-    calibrate.add_argument("--seed", type=_seed, default=None)
+    _add_overrides(calibrate, None, quiet=False)
     calibrate.add_argument(
-        "--alpha", type=float, default=0.05,
+        "--alpha", type=_real, default=0.05,
         help="level of the replicated test (default 0.05)",
     )  # fmt: skip
     calibrate.add_argument("--out", "-o", type=Path, default=None,
@@ -166,7 +252,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Per-pixel or per-block z-tests of two images (or an image and "
         "a reference without error bars), with Holm (family-wise) or "
         "Benjamini-Hochberg (false discovery rate) correction. Writes the p-value "
-        "map and histogram; exit 0 when the images agree, 1 when they differ.",
+        "map and histogram; exit 0 when the images agree, 1 when they differ or "
+        "the evidence is inconclusive, 2 on bad input.",
+        formatter_class=_HelpFormatter,
     )
     compare.add_argument("image", type=Path, help="EXR with stderr.R/G/B channels")
     compare.add_argument(
@@ -178,41 +266,28 @@ def _parser() -> argparse.ArgumentParser:
         default=1,
         help="test blocks of BxB pixels (default 1: every pixel)",
     )
-    compare.add_argument("--alpha", type=float, default=1e-3)
-    compare.add_argument("--correction", choices=("holm", "bh"), default="holm")
-    compare.add_argument("--out", "-o", type=Path, default=Path("runs/compare"))
+    compare.add_argument(
+        "--alpha", type=_real, default=1e-3,
+        help="family-wise error rate (holm) or false discovery rate (bh), in (0, 1); "
+        "also the level of the KS uniformity check of the p-values",
+    )  # fmt: skip
+    compare.add_argument(
+        "--correction", choices=("holm", "bh"), default="holm",
+        help="multiple-testing correction: Holm (family-wise) or Benjamini-Hochberg",
+    )  # fmt: skip
+    compare.add_argument(
+        "--out", "-o", type=Path, default=Path("runs/compare"),
+        help="output folder of the p-value map, histogram and results.json",
+    )  # fmt: skip
     sub.add_parser(
         "plugins",
         help="list the registered estimators, termination policies and studies",
         description="Every plugin a config or `mcrender render` can name (the "
         "package's and those installed through entry points), with the keys it "
         "declares: domain, default and meaning.",
+        formatter_class=_HelpFormatter,
     )
     return parser
-
-
-def _plugins(args) -> int:
-    from mcrender import schema, studies
-    from mcrender.plugins import ESTIMATORS, TERMINATION
-
-    def fields(settings):
-        return [(f.name, f) for f in schema.settings_fields(settings)]
-
-    kinds = (
-        ("estimators", "estimator", ESTIMATORS, lambda c: c.documented_settings()),
-        ("termination policies", "termination", TERMINATION, fields),
-        ("studies", "[plot] kind", studies.STUDIES, lambda c: fields(c.Settings)),
-    )
-    for title, key, registry, settings in kinds:
-        print(f"{title} ({key} = NAME):")
-        for name, cls in registry.items():
-            print(f"  {name}: {cls.summary}")
-            for config_key, f in settings(cls):
-                default = "" if schema.is_required(f) else f" = {f.default!r}"
-                print(f"      {config_key}{default}: {f.metadata['help']} "
-                      f"({f.metadata['domain'].describe()})")  # fmt: skip
-        print()
-    return 0
 
 
 #: ``mcrender render``'s defaults where they differ from a config's: NEE on, and
@@ -282,15 +357,74 @@ def _all_plugin_flags() -> set[str]:
     return out
 
 
+def _plugins(args) -> int:
+    from mcrender import schema, studies
+    from mcrender.plugins import ESTIMATORS, TERMINATION
+
+    def fields(settings):
+        return [(f.name, f) for f in schema.settings_fields(settings)]
+
+    kinds = (
+        ("estimators", "estimator", ESTIMATORS, lambda c: c.documented_settings()),
+        ("termination policies", "termination", TERMINATION, fields),
+        ("studies", "[plot] kind", studies.STUDIES, lambda c: fields(c.Settings)),
+    )
+    for title, key, registry, settings in kinds:
+        print(f"{title} ({key} = NAME):")
+        for name, cls in registry.items():
+            print(f"  {name}: {cls.summary}")
+            for config_key, f in settings(cls):
+                default = "" if schema.is_required(f) else f" = {f.default!r}"
+                print(f"      {config_key}{default}: {f.metadata['help']} "
+                      f"({f.metadata['domain'].describe()})")  # fmt: skip
+        print()
+    return 0
+
+
+def _printable(text: str) -> str:
+    from mcrender.schema import printable
+
+    return printable(text)
+
+
+def _output_file(path: Path, what: str) -> None:
+    """Refuse an output file that cannot be written, before any work (exit 2)."""
+    from mcrender.io import results
+
+    try:
+        results.check_output_file(path, what)
+    except results.OutputError as err:
+        raise _BadInput(str(err)) from None
+
+
+def _check_resolution(cam, name: str) -> None:
+    """Refuse, before any work, an image too large to render in this memory."""
+    from mcrender import limits
+
+    try:
+        limits.check_image(cam.width, cam.height, name)
+    except ValueError as err:
+        raise _BadInput(str(err)) from None
+
+
 def _render(args) -> int:
     from mcrender import __version__
-    from mcrender.io import exr, images
+    from mcrender.io import images
     from mcrender.render import render
     from mcrender.scenes import mesh
 
+    # --- every check before any work ------------------------------------------------
     out = args.output
     if out.suffix.lower() != ".exr":
         raise _BadInput(f"--output must be an .exr file, got {str(out)!r}")
+    preview = out.with_suffix(".png")
+    _output_file(out, "--output")
+    _output_file(preview, "--output's PNG preview")
+    if abs(args.exposure) > MAX_EXPOSURE:
+        raise _BadInput(
+            f"--exposure must lie in [-{MAX_EXPOSURE:g}, {MAX_EXPOSURE:g}] stops, "
+            f"got {args.exposure:g}"
+        )
     settings, policy = _render_plugins(args)
     loaded = mesh.load(args.scene, camera=args.camera)
     cam = loaded.camera
@@ -301,6 +435,9 @@ def _render(args) -> int:
         )
     if args.width or args.height:
         cam = cam.with_resolution(args.width or cam.width, args.height or cam.height)
+        _check_resolution(cam, "--width/--height")
+    else:
+        _check_resolution(cam, f"{args.scene}: the camera's resolution")
     if getattr(settings, "nee", False) and not bool(loaded.scene.light_pmf.sum() > 0):
         raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
     estimator, params = settings.build(policy.build())
@@ -338,12 +475,8 @@ def _render(args) -> int:
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
-    exr.write_exr(out, image.rgb, variance=image.variance, stderr=image.stderr,
-                  extra={"rays_per_sample": image.rays_map.astype("float32"),
-                         "luminance.stderr": image.stderr_y.astype("float32")},
-                  attributes=attributes)  # fmt: skip
-    preview = out.with_suffix(".png")
-    images.write_png_preview(preview, image.rgb, exposure=args.exposure)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    images.write_exr_and_preview(out, image, attributes, exposure=args.exposure)
     mean = image.rgb.reshape(-1, 3).mean(axis=0)
     print(
         f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {label}, "
@@ -356,8 +489,17 @@ def _render(args) -> int:
         f"{image.rays_per_sample:.2f} rays/path"
     )
     print(f"  image mean RGB = ({mean[0]:.4f}, {mean[1]:.4f}, {mean[2]:.4f})")
+    if image.spp < 2:
+        print("  1 sample per pixel: the per-pixel variance is undefined (not written)")
     print(f"wrote {out} and {preview}")
     return 0
+
+
+def embedded_configs() -> list[str]:
+    """Names of the configs shipped inside the package."""
+    from mcrender import studies
+
+    return studies.embedded_configs()
 
 
 def _run(args) -> int:
@@ -369,6 +511,7 @@ def _run(args) -> int:
     cfg = studies.load(args.config).with_overrides(args.samples, args.seed)
     study = studies.build(cfg)
     out_dir = args.out if args.out is not None else Path("runs") / cfg.name
+    results.check_output_dir(out_dir, "output folder")  # before any work
     with tqdm(
         total=study.total_samples(cfg),
         unit="sample",
@@ -379,7 +522,7 @@ def _run(args) -> int:
         leave=False,
     ) as bar:
         result = study.run(cfg, on_samples=bar.update)
-    with results.atomic_directory(out_dir) as tmp:
+    with results.atomic_directory(out_dir, "run") as tmp:
         written = study.write(result, tmp)
     print(study.report(result))
     print(f"wrote {', '.join(written)} to {out_dir}/")
@@ -452,13 +595,14 @@ def _calibrate(args) -> int:
         warnings = calibration.check_arguments(args.replications, samples, args.alpha)
     except ValueError as err:
         raise _BadInput(str(err)) from None
+    out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
+    results.check_output_dir(out_dir, "output folder")  # before any work
     for warning in warnings:
         print(f"mcrender: warning: {warning}", file=sys.stderr)
     study = calibration.Calibration(
         calibration.CalibrationSettings(args.replications, args.alpha),
         samples=samples, seed=args.seed,
     )  # fmt: skip
-    out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
     total = study.total_samples(cfg)
     if total == 0:
         raise _BadInput(f"{cfg.source}: no analytic scene to calibrate on")
@@ -466,7 +610,7 @@ def _calibrate(args) -> int:
               disable=args.quiet or None, desc=f"calibrate {cfg.name}",
               file=sys.stderr, leave=False) as bar:  # fmt: skip
         res = study.run(cfg, on_samples=bar.update)
-    with results.atomic_directory(out_dir) as tmp:
+    with results.atomic_directory(out_dir, "calibrate") as tmp:
         written = study.write(res, tmp)
     print(study.report(res))
     print(f"wrote {', '.join(written)} to {out_dir}/")
@@ -479,15 +623,29 @@ def _compare(args) -> int:
     from mcrender.io import exr, plots, results
     from mcrender.stats import image_tests
 
+    if not 0.0 < args.alpha < 1.0:
+        raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
+    results.check_output_dir(args.out, "--out")  # before any work
     a = exr.read_exr(args.image)
     b = exr.read_exr(args.reference)
     if a.stderr is None:
         raise _BadInput(
-            f"{args.image}: no stderr.R/G/B channels (render it with "
-            "mcrender, or give it as the reference)"
+            f"{args.image}: no stderr.R/G/B channels (render it with mcrender with 2 "
+            "samples per pixel or more, or give it as the reference)"
         )
-    if not 0.0 < args.alpha < 1.0:
-        raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
+    if a.rgb.shape != b.rgb.shape:
+        raise _BadInput(
+            f"{args.image} is {a.rgb.shape[1]}x{a.rgb.shape[0]} pixels, "
+            f"{args.reference} {b.rgb.shape[1]}x{b.rgb.shape[0]}: nothing to compare"
+        )
+    for path, image in ((args.image, a), (args.reference, b)):
+        try:
+            image_tests.check_image(image.rgb, image.stderr, str(path))
+            se_y = image.channels.get("luminance.stderr")
+            if se_y is not None:
+                image_tests.check_image(se_y, se_y, f"{path}: luminance.stderr")
+        except ValueError as err:
+            raise _BadInput(str(err)) from None
     try:
         test = image_tests.compare_images(
             a.rgb, a.stderr, b.rgb, b.stderr, block=args.block, alpha=args.alpha,
@@ -496,63 +654,73 @@ def _compare(args) -> int:
         )  # fmt: skip
     except ValueError as err:
         raise _BadInput(str(err)) from None
-    with results.atomic_directory(args.out) as tmp:
+    with results.atomic_directory(args.out, "compare") as tmp:
         plots.heat_map(
             -np.log10(np.maximum(test.p_values, 1e-300)),
             tmp / "p_value_map.png",
             "-log10 p per block (bright: disagree)",
         )
         plots.p_value_histogram(
-            test.p_values, tmp / "p_value_histogram.png", test.summary()
+            test.tested, tmp / "p_value_histogram.png", test.summary()
         )
         results.write_json(tmp / "results.json", {
             "image": str(args.image), "reference": str(args.reference),
             "block": test.block, "alpha": test.alpha, "correction": test.correction,
-            "reject": test.reject, "rejected_blocks": int(test.rejected.sum()),
-            "blocks": int(test.p_values.size), "ks_statistic": test.ks_statistic,
-            "ks_p_value": test.ks_p_value,
+            "verdict": test.verdict, "reject": test.reject,
+            "rejected_blocks": int(test.rejected.sum()),
+            "blocks": int(test.p_values.size), "exact_blocks": int(test.exact.sum()),
+            "ks_statistic": test.ks_statistic, "ks_p_value": test.ks_p_value,
+            "ks_reject": test.ks_reject,
         })  # fmt: skip
     print(test.summary())
     print(f"wrote p_value_map.png, p_value_histogram.png, results.json to {args.out}/")
-    return 1 if test.reject else 0
+    return 0 if test.verdict == "agree" else 1
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line; return the exit status (2: bad input, nothing done)."""
     from mcrender.config import ConfigError
     from mcrender.io.exr import ImageError
+    from mcrender.io.results import OutputError
     from mcrender.plugins import PluginError
     from mcrender.scenes import SceneError
 
+    commands = {"run": _run, "render": _render, "test": _test, "compare": _compare,
+                "calibrate": _calibrate, "plugins": _plugins}  # fmt: skip
     try:
         parser = _parser()  # loads the plugins' entry points (their flags)
     except PluginError as err:
-        print(f"mcrender: error: {err}", file=sys.stderr)
+        print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     args = parser.parse_args(argv)
-
+    previous = _install(signal.SIGTERM, _on_sigterm)
     try:
-        if args.command == "run":
-            return _run(args)
-        if args.command == "render":
-            return _render(args)
-        if args.command == "test":
-            return _test(args)
-        if args.command == "compare":
-            return _compare(args)
-        if args.command == "calibrate":
-            return _calibrate(args)
-        if args.command == "plugins":
-            return _plugins(args)
-    except _BadInput as err:
-        print(f"mcrender: error: {err}", file=sys.stderr)
+        return commands[args.command](args)
+    except (_BadInput, ConfigError, SceneError, ImageError, OutputError,
+            PluginError) as err:  # fmt: skip
+        print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (ConfigError, SceneError, ImageError, PluginError) as err:
-        print(f"mcrender: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    except _Terminated:
+        print("mcrender: terminated; nothing was written", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("mcrender: interrupted; nothing was written", file=sys.stderr)
-        return 130
-    return 1
+        return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _install(signum, handler):
+    """Install a signal handler (main thread only); return the previous one."""
+    try:
+        return signal.signal(signum, handler)
+    except ValueError:  # not the main thread (e.g. main() called from a thread)
+        return None
 
 
 if __name__ == "__main__":

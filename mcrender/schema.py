@@ -16,7 +16,7 @@ flags (:func:`add_arguments` / :func:`from_arguments`, errors name the flag) and
 checks of the library constructors (:func:`check`).  The validation is therefore
 written once per field, whoever supplies the value.
 
-Floor 1: imports nothing from mcrender.
+Floor 1: imports nothing from mcrender but :mod:`mcrender.limits`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,10 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import MISSING, dataclass
 
+from mcrender.limits import MAX_DEPTH  # the depth bound of every walk
+
 __all__ = [
+    "MAX_DEPTH",
     "ConfigError",
     "SettingError",
     "Checker",
@@ -42,11 +45,9 @@ __all__ = [
     "add_arguments",
     "from_arguments",
     "kind_of",
+    "printable",
 ]
 
-#: Depth bound of every walk: a documented maximum so that a config cannot ask for a
-#: walk that never ends (nothing escapes a closed furnace) or overflows int32.
-MAX_DEPTH = 100_000
 
 
 class ConfigError(ValueError):
@@ -64,6 +65,12 @@ class SettingError(ValueError):
     def __init__(self, setting: str, message: str):
         self.setting, self.message = setting, message
         super().__init__(f"{setting}: {message}")
+
+
+def printable(text: str) -> str:
+    """``text`` with control and other unprintable characters escaped, for the
+    terminal (a config's description is data: it must not move the cursor)."""
+    return "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)
 
 
 def kind_of(value) -> str:

@@ -40,17 +40,17 @@ half-written image, nor destroys the previous one.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, BinaryIO, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import OpenEXR
+
+from mcrender.io.atomic import atomic_file
 
 __all__ = [
     "ATTRIBUTE_SCHEMA",
@@ -108,57 +108,6 @@ class ExrImage(NamedTuple):
     stderr: np.ndarray | None
     channels: dict[str, np.ndarray]
     attributes: dict[str, Any]
-
-
-# --- Atomic files ---------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def atomic_file(path: str | os.PathLike) -> Iterator[BinaryIO]:
-    """Yield a binary stream whose content replaces ``path`` only on success.
-
-    The stream writes to a hidden temporary file in the destination folder (so
-    :func:`os.replace` is an atomic rename on the same file system), created with
-    the permissions a plain ``open`` would give.  On success it is flushed, synced
-    and renamed onto ``path``; if the body raises, it is deleted and ``path`` is
-    left untouched.
-
-    Args:
-        path: destination file; its folder must exist.
-
-    Yields:
-        The open binary stream.
-
-    Raises:
-        FileNotFoundError: the destination folder does not exist.
-        IsADirectoryError: ``path`` is a directory.
-    """
-    target = Path(path)
-    folder = target.parent
-    if not folder.is_dir():
-        raise FileNotFoundError(
-            f"cannot write {target}: folder {folder} does not exist"
-        )
-    if target.is_dir():
-        raise IsADirectoryError(f"cannot write {target}: it is a directory")
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    while True:
-        tmp = folder / f".{target.name}.{uuid.uuid4().hex[:12]}.tmp"
-        try:
-            fd = os.open(tmp, flags, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            yield stream
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 # --- Validation -------------------------------------------------------------------
@@ -462,6 +411,34 @@ def _check_exr_file(path: Path) -> None:
         raise ImageError(f"{path}: not an OpenEXR file (bad magic number)")
 
 
+def _check_pixel_memory(path: Path) -> None:
+    """Refuse, from the header alone, a file whose pixels cannot fit in memory (a
+    hostile or corrupt header can claim 10^9 x 10^9 pixels: reading would try to
+    allocate them)."""
+    from mcrender import limits
+
+    try:
+        exr = OpenEXR.File(str(path), header_only=True)
+        need = 0
+        for i in range(len(exr.parts)):
+            header = exr.header(i)
+            low, high = (np.asarray(v, np.int64) for v in header["dataWindow"])
+            width, height = (int(x) + 1 for x in high - low)
+            if width < 1 or height < 1:
+                raise ImageError(f"{path}: empty or negative data window")
+            need += width * height * max(1, len(header.get("channels", ()))) * 8
+    except ImageError:
+        raise
+    except Exception as e:  # OpenEXR raises RuntimeError; be robust to others
+        raise ImageError(f"{path}: cannot be read as OpenEXR ({e})") from e
+    have = limits.available_memory()
+    if have is not None and need > have:
+        raise ImageError(
+            f"{path}: its pixels need about {need / 2**30:.1f} GiB of memory, more "
+            f"than the {have / 2**30:.1f} GiB available"
+        )
+
+
 def read_exr(path: str | os.PathLike, *, layer: str | None = None) -> ExrImage:
     """Read an OpenEXR image written by :func:`write_exr` or by another renderer.
 
@@ -487,6 +464,7 @@ def read_exr(path: str | os.PathLike, *, layer: str | None = None) -> ExrImage:
     """
     path = Path(path)
     _check_exr_file(path)
+    _check_pixel_memory(path)
     try:
         exr = OpenEXR.File(str(path), separate_channels=True)
         parts = [(exr.header(i), exr.channels(i)) for i in range(len(exr.parts))]

@@ -18,7 +18,8 @@ import numpy as np
 
 from mcrender.io.exr import atomic_file
 
-__all__ = ["preview_srgb8", "srgb_encode", "write_png_preview"]
+__all__ = ["preview_srgb8", "srgb_encode", "write_png_preview", "write_exr_and_preview",
+           "write_render", "UNDEFINED_VARIANCE"]
 
 # IEC 61966-2-1 sRGB opto-electronic transfer function.
 _SRGB_THRESHOLD = 0.0031308
@@ -116,14 +117,43 @@ def write_png_preview(path: str | os.PathLike, rgb: Any, exposure: float = 0.0) 
         matplotlib.image.imsave(stream, pixels, format="png", metadata=metadata)
 
 
+#: The EXR attribute of an image rendered with one sample per pixel.
+UNDEFINED_VARIANCE = "undefined: 1 sample per pixel (no variance or stderr channels)"
+
+
+def write_exr_and_preview(path, image, attributes: dict, exposure=0.0) -> None:
+    """An image's EXR (RGB, per-pixel variance and standard errors, rays per sample;
+    settings as attributes) and its sRGB PNG preview beside it.
+
+    With one sample per pixel the per-pixel variance is undefined (0/0): the mean is
+    written, the variance and stderr channels are left out and the attribute
+    ``variance`` says why, so a reader sees "no error bars", never a NaN or a
+    made-up 0.
+    """
+    from pathlib import Path
+
+    from mcrender.io import exr
+
+    path = Path(path)
+    extra = {"rays_per_sample": image.rays_map.astype(np.float32)}
+    statistics = {}
+    if image.spp >= 2:
+        statistics = {"variance": image.variance, "stderr": image.stderr}
+        extra["luminance.stderr"] = image.stderr_y.astype(np.float32)
+    else:
+        attributes = {**attributes, "variance": UNDEFINED_VARIANCE}
+    exr.write_exr(path, image.rgb, **statistics, extra=extra, attributes=attributes)
+    write_png_preview(path.with_suffix(".png"), image.rgb, exposure=exposure)
+
+
 def write_render(path, image, label: str, seed: int) -> None:
-    """A rendered image's files: the EXR (RGB, variance, stderr, rays per sample,
-    luminance stderr; settings as attributes), a PNG preview, and heat maps of the
-    per-pixel variance and of the rays spent per pixel."""
+    """A rendered image of a study: its EXR and PNG preview
+    (:func:`write_exr_and_preview`), and heat maps of the per-pixel variance (where
+    defined: 2 samples per pixel or more) and of the rays spent per pixel."""
     from pathlib import Path
 
     from mcrender import __version__
-    from mcrender.io import exr, plots
+    from mcrender.io import plots
     from mcrender.types import LUMINANCE
 
     path = Path(path)
@@ -135,18 +165,14 @@ def write_render(path, image, label: str, seed: int) -> None:
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }
-    exr.write_exr(path, image.rgb, variance=image.variance, stderr=image.stderr,
-                  extra={"rays_per_sample": image.rays_map.astype(np.float32),
-                         "luminance.stderr": image.stderr_y.astype(np.float32)},
-                  attributes=attributes)  # fmt: skip
-    write_png_preview(path.with_suffix(".png"), image.rgb)
-    y_variance = image.variance @ np.asarray(LUMINANCE)
-    plots.heat_map(
-        y_variance,
-        path.with_suffix(".variance.png"),
-        "per-sample variance of the pixel luminance (log scale)",
-        log=True,
-    )
+    write_exr_and_preview(path, image, attributes)
+    if image.spp >= 2:
+        plots.heat_map(
+            image.variance @ np.asarray(LUMINANCE),
+            path.with_suffix(".variance.png"),
+            "per-sample variance of the pixel luminance (log scale)",
+            log=True,
+        )
     plots.heat_map(
         image.rays_map,
         path.with_suffix(".rays.png"),

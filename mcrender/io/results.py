@@ -1,61 +1,38 @@
 """Result files: ``config.toml``, ``results.json`` and a tidy ``results.csv``.
 
-An output directory is written *atomically*: everything goes to a fresh sibling
-directory which replaces ``DIR`` only once every file is complete, so a failed or
-interrupted run never leaves a half-written ``DIR`` and never destroys the previous
-results.  Files are plain data (TOML, JSON, CSV): nothing is pickled.
+An output directory is written *atomically* (:mod:`mcrender.io.atomic`): everything
+goes to a fresh sibling directory which replaces ``DIR`` only once every file is
+complete, so a failed or interrupted run never leaves a half-written ``DIR`` and never
+destroys the previous results; and ``DIR`` is replaced only if it holds a previous
+mcrender output (its ``.mcrender-output`` marker).  Files are plain data (TOML, JSON,
+CSV): nothing is pickled.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
-import os
-import shutil
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["CSV_COLUMNS", "atomic_directory", "write_csv", "write_json", "read_json"]
+from mcrender.io.atomic import (
+    MARKER,
+    OutputError,
+    atomic_directory,
+    check_output_dir,
+    check_output_file,
+)
 
-#: Columns of results.csv, in order (empty where not applicable).
-CSV_COLUMNS = (
-    "scene", "albedo", "area_fraction", "estimator", "direction_sampling", "nee",
-    "mis", "scoring", "termination", "q", "depth", "max_survival", "n", "mean",
-    "stderr", "ci_low", "ci_high", "variance", "variance_stderr", "reference", "bias",
-    "expected_bias", "detectable_bias", "p_value", "reject", "p_value_expected",
-    "verdict", "exact",
-    "rays_per_sample", "path_length",
-    "seconds_per_sample", "efficiency", "efficiency_rays", "kurtosis", "max_share",
-    "tail_index", "tail_index_stderr", "tail_discrete", "tail_samples",
-    "reliable", "diagnostics", "variance_theory", "rays_theory", "path_length_theory",
-    "finite_variance_theory", "efficiency_rays_theory", "scene_label", "variant",
-    "light_selection", "image", "label", "shadow_threshold", "shadow_floor",
-)  # fmt: skip
-
-
-@contextlib.contextmanager
-def atomic_directory(target: str | Path) -> Iterator[Path]:
-    """Yield a temporary directory that replaces ``target`` on success only."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = None
-    if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-        old.rmdir()
-        os.replace(target, old)
-    os.replace(tmp, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
+__all__ = [
+    "MARKER",
+    "OutputError",
+    "atomic_directory",
+    "check_output_dir",
+    "check_output_file",
+    "write_csv",
+    "write_json",
+    "read_json",
+]
 
 def _clean(value):
     """JSON-safe value: NaN and infinities become null, numpy scalars Python ones."""
@@ -94,7 +71,10 @@ def _cell(value) -> str:
     return str(value)
 
 
-def write_csv(path: str | Path, rows: list[dict], columns=CSV_COLUMNS) -> None:
+def write_csv(path: str | Path, rows: list[dict], columns) -> None:
+    """A tidy CSV: a header of ``columns``, one line per row (a mapping), empty
+    cells where a row has no value (an experiment's columns:
+    :func:`mcrender.rows.csv_columns`)."""
     with open(path, "w", encoding="utf-8", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(columns)

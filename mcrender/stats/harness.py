@@ -44,7 +44,7 @@ import numpy as np
 
 from mcrender import types
 from mcrender.estimators.core import sample
-from mcrender.sampling.streams import SampleKey
+from mcrender.sampling.streams import offset_key, split_index
 from mcrender.stats import moments as mom
 from mcrender.types import Estimator, Ray
 
@@ -55,6 +55,8 @@ LUMINANCE = types.LUMINANCE
 
 DEFAULT_CHUNK = 1 << 20
 DEFAULT_LANES = 1 << 12
+#: Most samples per compiled call: sample offsets inside a chunk are int32.
+MAX_CHUNK = 1 << 30
 TEAM = 8
 #: At most this many chunks run at once (see :func:`run`).
 MAX_WORKERS = 8
@@ -262,7 +264,7 @@ def _fresh(estimator, scene, params, seed, first_sample):
     seed = jnp.asarray(seed, jnp.uint32)
 
     def fresh(origin, direction, qid, s):
-        key = SampleKey(seed, qid, (first_sample + s).astype(jnp.uint32))
+        key = offset_key(seed, qid, first_sample, s)
         return estimator.init(key, scene, Ray(origin, direction), params)
 
     return jax.vmap(fresh, in_axes=-1, out_axes=-1)
@@ -530,7 +532,7 @@ def _as_rays(rays: Ray) -> Ray:
 
 def _plan(n_queries: int, n: int, chunk: int, lanes: int):
     """Queries per block, samples per chunk and lanes per query."""
-    samples_per_chunk = max(1, min(n, chunk))
+    samples_per_chunk = max(1, min(n, chunk, MAX_CHUNK))
     queries_per_block = max(1, min(n_queries, chunk // samples_per_chunk, lanes))
     group = max(1, min(samples_per_chunk, lanes // queries_per_block))
     team = min(TEAM, group)
@@ -543,6 +545,25 @@ def _check(n: int, record_depth: int) -> None:
         raise ValueError(f"the number of samples must be an integer >= 1, got {n}")
     if int(record_depth) != record_depth or record_depth < 1:
         raise ValueError(f"record_depth must be an integer >= 1, got {record_depth}")
+
+
+def _tasks(n_queries: int, n: int, qb: int, sc: int, scene, rays: Ray, seed, params):
+    """The chunks of a run, in merge order: (block, queries in it, samples in the
+    chunk, kernel arguments).  The first sample of a chunk is a 64-bit index, passed
+    as its (high, low) uint32 words: a run may take more than 2^32 samples."""
+    seed = np.uint32(seed)
+    tasks = []
+    for b, q0 in enumerate(range(0, n_queries, qb)):
+        nq = min(qb, n_queries - q0)
+        idx = np.minimum(np.arange(q0, q0 + qb), n_queries - 1)
+        block = Ray(rays.origin[idx], rays.direction[idx])
+        ids = jnp.asarray(idx, jnp.uint32)
+        for s0 in range(0, n, sc):
+            ns = min(sc, n - s0)
+            dynamic = (scene, block, ids, np.int32(nq), split_index(s0),
+                       np.int32(ns), seed, params)  # fmt: skip
+            tasks.append((b, nq, ns, dynamic))
+    return tasks
 
 
 def run(
@@ -564,8 +585,9 @@ def run(
         scene: a registered scene pytree.
         rays: query rays, ``origin``/``direction`` of shape [3] or [Q, 3].
         params: the estimator's traced parameters (e.g. ``PathParams``).
-        n: samples per query.
-        seed: stream seed (uint32); sample s of query q has address (seed, q, s).
+        n: samples per query (any count: indices are 64-bit).
+        seed: stream seed (uint32); sample s of query q has address (seed, q, s),
+            s a 64-bit index (:func:`mcrender.sampling.streams.wide_key`).
         record_depth: K rows of per-depth statistics (last row: depth >= K - 1).
         chunk: at most this many samples per compiled call (bounds the time between
             progress updates).  On the CPU, chunks run concurrently, one per core.
@@ -585,26 +607,7 @@ def run(
         if split > 1:
             qb, sc, group, team = _plan(n_queries, n, -(-sc // split), lanes)
     static = (estimator, int(record_depth), group, qb, team)
-    seed = np.uint32(seed)
-    tasks = []  # (block, queries in it, samples in the chunk, kernel arguments)
-    for b, q0 in enumerate(range(0, n_queries, qb)):
-        nq = min(qb, n_queries - q0)
-        idx = np.minimum(np.arange(q0, q0 + qb), n_queries - 1)
-        block = Ray(rays.origin[idx], rays.direction[idx])
-        ids = jnp.asarray(idx, jnp.uint32)
-        for s0 in range(0, n, sc):
-            ns = min(sc, n - s0)
-            dynamic = (
-                scene,
-                block,
-                ids,
-                np.int32(nq),
-                np.int32(s0),
-                np.int32(ns),
-                seed,
-                params,
-            )
-            tasks.append((b, nq, ns, dynamic))
+    tasks = _tasks(n_queries, n, qb, sc, scene, rays, seed, params)
     chunk_programs = _Chunk(static, tasks[0][3])
     compile_seconds = chunk_programs.compile_seconds
 
@@ -696,7 +699,7 @@ def samples(
         int(record_depth),
         scene,
         rays,
-        np.int32(first_sample),
+        split_index(first_sample),
         np.int32(n),
         np.uint32(seed),
         params,
@@ -707,7 +710,7 @@ def samples(
 @functools.partial(jax.jit, static_argnums=(0, 1, 8))
 def _samples(estimator, record_depth, scene, rays, first, _n, seed, params, n):
     def one(q, ray_o, ray_d, s):
-        key = SampleKey(seed, q.astype(jnp.uint32), (first + s).astype(jnp.uint32))
+        key = offset_key(seed, q.astype(jnp.uint32), first, s)
         return sample(estimator, key, scene, Ray(ray_o, ray_d), params, record_depth)
 
     per_query = jax.vmap(one, in_axes=(None, None, None, 0))

@@ -94,8 +94,9 @@ class Study:
     def write(self, result, folder: Path) -> list[str]:
         """Every output file into ``folder``; returns what was written (names)."""
         cfg = result.config
+        resolved = {"name": cfg.name, **cfg.raw}  # rerunning it reproduces the run
         (folder / "config.toml").write_text(
-            config_lib.to_toml(cfg.raw), encoding="utf-8"
+            config_lib.to_toml(resolved), encoding="utf-8"
         )
         results.write_json(folder / "results.json", {
             "metadata": result.metadata,
@@ -122,7 +123,8 @@ class Study:
     def report(self, result) -> str:
         """What the command line prints: the table and the bias test's level."""
         cfg = result.config
-        lines = [f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name]
+        description = schema.printable(cfg.description)
+        lines = [f"{cfg.name}: {description}" if cfg.description else cfg.name]
         lines.append(format_table(result.rows))
         lines += self.notes(result)
         alpha = result.metadata["alpha"]

@@ -74,7 +74,7 @@ import scipy.stats
 
 import mcrender
 from mcrender import config as config_lib
-from mcrender import runner, termination
+from mcrender import runner, schema, termination
 from mcrender.estimators import area, path
 from mcrender.estimators.chains import metropolis, pss
 from mcrender.io import plots, results
@@ -153,7 +153,7 @@ def parse(raw: dict, source: str) -> StudyConfig:
     """Validate a parsed TOML table as a study config (ConfigError names the key)."""
     c = Checker(source)
     c.keys(raw, _TOP, "")
-    name = c.string(raw.get("name", Path(source).stem), "name")
+    name = config_lib.experiment_name(c, raw)
     description = c.string(raw.get("description", ""), "description")
     seed = c.integer(raw.get("seed", 0), "seed", 0)
     if seed >= 2**32:
@@ -508,8 +508,9 @@ class MCMCStudy(Study):
 
     def write(self, result, folder: Path) -> list[str]:
         cfg = result.config
+        resolved = {"name": cfg.name, **cfg.raw}  # rerunning it reproduces the run
         (folder / "config.toml").write_text(
-            config_lib.to_toml(cfg.raw), encoding="utf-8"
+            config_lib.to_toml(resolved), encoding="utf-8"
         )
         results.write_json(folder / "results.json", {
             "metadata": result.metadata, "results": result.rows,
@@ -530,7 +531,8 @@ class MCMCStudy(Study):
         cfg = result.config
         rows = [SimpleNamespace(**{"reference": None, "bias": None, "p_value": None,
                                    **r}) for r in result.rows]  # fmt: skip
-        head = f"{cfg.name}: {cfg.description}" if cfg.description else cfg.name
+        description = schema.printable(cfg.description)
+        head = f"{cfg.name}: {description}" if cfg.description else cfg.name
         return head + "\n" + format_table(rows)
 
 
