@@ -333,10 +333,13 @@ def _estimators(c: Checker, raw) -> tuple[EstimatorEntry, ...]:
     for i, entry in enumerate(raw):
         key = f"estimators[{i}]"
         entry = c.table(entry, key)
-        c.keys(entry, known, key)
+        # the plugins first: an unknown key may be a setting of an unknown plugin
         name = c.string(
             entry.get("estimator", "path"), f"{key}.estimator", ESTIMATORS.names()
         )
+        for policy in _axis(entry.get("termination", "roulette")):
+            c.string(policy, f"{key}.termination", TERMINATION.names())
+        c.keys(entry, known, key)
         axes = {k: _axis(v) for k, v in entry.items() if k != "estimator"}
         for k, values in axes.items():
             if not values:

@@ -113,7 +113,8 @@ class Study:
                 folder / f"{item['name']}.exr", item["image"], item["row"].label,
                 cfg.seed,
             )  # fmt: skip
-        plotted = self.plots(result, folder, cfg.description or cfg.name)
+        title = schema.printable(cfg.description or cfg.name)
+        plotted = self.plots(result, folder, title)
         written = ["config.toml", "results.json", "results.csv"]
         written += [p.name for p in plotted]
         if result.images:

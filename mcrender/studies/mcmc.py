@@ -518,9 +518,8 @@ class MCMCStudy(Study):
         columns = [k for k in dict.fromkeys(k for r in result.rows for k in r)
                    if k not in ("pixel_mean", "pixel_stderr")]  # fmt: skip
         results.write_csv(folder / "results.csv", result.rows, columns)
-        plotted = mcmc_efficiency(
-            result.rows, folder / "mcmc_efficiency", cfg.description or cfg.name
-        )
+        title = schema.printable(cfg.description or cfg.name)
+        plotted = mcmc_efficiency(result.rows, folder / "mcmc_efficiency", title)
         return ["config.toml", "results.json", "results.csv"] + [
             p.name for p in plotted
         ]

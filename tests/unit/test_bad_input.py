@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from mcrender import cli, limits
-from mcrender.io import atomic, exr, results
+from mcrender.io import atomic, exr, images, results
 
 FURNACE = """
 name = "{name}"
@@ -259,11 +259,6 @@ DEPTH_CONFIGS = {
 }
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the config's estimator parsing is being rewritten; the new parser calls "
-    "mcrender.limits.check_depth (MAX_DEPTH)",
-)
 @pytest.mark.parametrize("case", list(DEPTH_CONFIGS))
 def test_config_depth_beyond_the_documented_maximum(tmp_path, capsys, case,
                                                   monkeypatch):  # fmt: skip
@@ -529,7 +524,7 @@ def test_render_one_sample_per_pixel_writes_the_mean(tmp_path, capsys):
     image = exr.read_exr(out)
     assert image.rgb.shape == (6, 8, 3) and np.isfinite(image.rgb).all()
     assert image.variance is None and image.stderr is None
-    assert image.attributes["variance"] == cli.UNDEFINED_VARIANCE
+    assert image.attributes["variance"] == images.UNDEFINED_VARIANCE
     assert out.with_suffix(".png").is_file()
     assert "undefined" in capsys.readouterr().out
     # as the first image of compare it has no error bars: refused, nothing written

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mcrender import cli, config, limits, runner, termination
+from mcrender import cli, config, limits, runner, studies, termination
 from mcrender.estimators import path, sample
 from mcrender.io import results
 from mcrender.sampling import streams
@@ -76,7 +76,7 @@ def test_run_plans_3e9_samples_with_64_bit_offsets():
 def test_samples_3e9_accepted_and_counted(tmp_path):
     args = cli._parser().parse_args(["run", "--samples", "3000000000"])
     assert args.samples == 3_000_000_000
-    cfg = cli._load_config(None).with_overrides(args.samples)
+    cfg = studies.load(None).with_overrides(args.samples)
     assert runner.total_samples(cfg) == 3_000_000_000 * len(cfg.estimators)
     assert "samples = 3000000000" in config.to_toml(cfg.raw)
 
