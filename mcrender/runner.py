@@ -313,13 +313,9 @@ def _tail_samples(estimator, scene, query, params, result, seed) -> np.ndarray |
     to ``m = TAIL_SAMPLES``, while the walk steps they cost (``b`` x (longest walk
     + 1) each) stay within ``TAIL_COST`` x the steps of the moments run (``n`` x
     (mean path length + 1)); at least one batch.  Deterministic: the cost is
-    counted from the batches' path lengths, not from a clock.  Measured (2-core
-    EPYC, shared): furnace, roulette q = 0.02 (mean path length 49), a batch of
-    4096 ran to the longest of its walks, 442 steps, in 0.53 s, the moments run of
-    40000 samples in 0.42 s; on ``configs/variance-vs-q.toml`` (216 rows of 40000)
-    the tail samples took 11.2 s with batches of 2048, 3.4 s with batches of 1024
-    (more samples: a vmapped batch of 1024 walks stays in cache), against ~17-25 s
-    of moments runs.
+    counted from the batches' path lengths, not from a clock.  (The batch size was
+    chosen by measurement: benchmarks/README.md, "Figures that were in module
+    docstrings".)
 
     None (no tail check) for a zero-variance row (nothing to check), fewer than
     ``2 * MIN_TAIL_K`` samples, or ``TAIL_SAMPLES = 0``.

@@ -432,6 +432,8 @@ def run(cfg: StudyConfig, on_samples=None):
         "commit": runner._git_commit(),
         "image": [cam.width, cam.height],
     }
+    for row in rows:
+        row["alpha_per_row"] = metadata["alpha_per_row"]
     return runner.ExperimentResult(
         config=cfg, rows=rows, per_bounce=[], metadata=metadata
     )
