@@ -244,7 +244,7 @@ def calibrate(
                 "kind": kind,
                 "termination": columns["termination"],
                 "q": columns.get("q"),
-                "depth": columns.get("depth"),
+                "depth": truncation,
                 "n": n_row,
                 "replications": replications,
                 "alpha": alpha,
