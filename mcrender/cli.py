@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -677,6 +678,43 @@ def _compare(args) -> int:
     return 0 if test.verdict == "agree" else 1
 
 
+#: Commands that compile JAX programs (the persistent compilation cache serves them).
+_COMPUTING = ("run", "render", "test", "calibrate")
+
+
+def compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache for this process; return its folder.
+
+    A command compiles its walks and harness loops anew in every process: 15 s of a
+    20 s render of the Cornell box.  With the cache, a later run of the same programs
+    loads them instead (compile 17.3 s -> 3.1 s, measured, benchmarks/README.md).
+    The folder is ``$MCRENDER_CACHE_DIR``, else ``$XDG_CACHE_HOME/mcrender/jax`` or
+    ``~/.cache/mcrender/jax``; ``MCRENDER_CACHE_DIR=""`` turns it off, and a
+    ``JAX_COMPILATION_CACHE_DIR`` already set is the user's choice (left alone).
+    The cache is keyed by the program, its compile options and the JAX version, so a
+    hit is the same executable: results do not change.  A folder that cannot be
+    made leaves the cache off (no error: it is only speed).
+    """
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    folder = os.environ.get("MCRENDER_CACHE_DIR")
+    if folder == "":
+        return None
+    if folder is None:
+        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+        folder = Path(base) / "mcrender" / "jax"
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return folder
+
+
 def _on_sigterm(signum, frame):
     raise _Terminated()
 
@@ -697,6 +735,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     args = parser.parse_args(argv)
+    if args.command in _COMPUTING:
+        compilation_cache()
     previous = _install(signal.SIGTERM, _on_sigterm)
     try:
         return commands[args.command](args)

@@ -28,6 +28,10 @@ import zlib
 import jax
 import pytest
 
+# the command line's persistent compilation cache is off in tests (each test process
+# compiles afresh, as the timings and compile counts assume); test_cli tests it apart
+os.environ.setdefault("MCRENDER_CACHE_DIR", "")
+
 jax.config.update("jax_enable_x64", False)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 

@@ -540,6 +540,24 @@ def _plan(n_queries: int, n: int, chunk: int, lanes: int):
     return queries_per_block, samples_per_chunk, group, team
 
 
+def _split(qb, sc, group, team, lanes, parts: int):
+    """A plan of up to ``parts`` times as many chunks, when there are fewer chunks
+    than cores: each chunk's samples are split, down to 32 samples a lane, so that a
+    run of 1e6 samples of one query keeps two cores busy.
+
+    The blocks keep their queries: an image of 64x64 pixels at 64 spp runs as two
+    chunks of 32 samples of all 4096 pixels.  (Re-planning from the smaller chunk
+    instead made each block one pixel: 8192 chunks, 45x slower; benchmarks/README.md.)
+    """
+    split = min(parts, sc // (32 * group))
+    if split <= 1:
+        return qb, sc, group, team
+    sc = -(-sc // split)
+    group = max(1, min(sc, lanes // qb))
+    team = min(TEAM, group)
+    return qb, sc, group // team * team, team
+
+
 def _check(n: int, record_depth: int) -> None:
     if int(n) != n or n < 1:
         raise ValueError(f"the number of samples must be an integer >= 1, got {n}")
@@ -601,11 +619,8 @@ def run(
     qb, sc, group, team = _plan(n_queries, n, chunk, lanes)
     n_tasks = -(-n_queries // qb) * -(-n // sc)
     if n_tasks < workers:
-        # Fewer chunks than cores: split them, down to 32 samples a lane, so that a
-        # single-query run of 1e6 samples keeps two cores busy.
-        split = min(-(-workers // n_tasks), sc // (32 * group))
-        if split > 1:
-            qb, sc, group, team = _plan(n_queries, n, -(-sc // split), lanes)
+        # fewer chunks than cores: split them
+        qb, sc, group, team = _split(qb, sc, group, team, lanes, -(-workers // n_tasks))
     static = (estimator, int(record_depth), group, qb, team)
     tasks = _tasks(n_queries, n, qb, sc, scene, rays, seed, params)
     chunk_programs = _Chunk(static, tasks[0][3])

@@ -1,7 +1,9 @@
 """The command line: outputs of a run, and clean failures on bad input."""
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mcrender import cli
@@ -291,3 +293,38 @@ def test_render_bad_scene_input_exits_2(tmp_path, capsys, case, words):
         dark = OBJ.replace("usemtl lamp", "usemtl white")
         (folder / "multi_light.obj").write_text(dark)
     _render_fails(argv, tmp_path / "image.exr", capsys, *words)
+
+
+def test_the_persistent_compilation_cache_serves_a_second_run(tmp_path) -> None:
+    """A second render in a fresh process loads every program from the cache (no new
+    entry) and writes the same pixels; MCRENDER_CACHE_DIR="" turns it off."""
+    import os
+    import subprocess
+    import sys
+
+    from mcrender.io import exr
+
+    cache = tmp_path / "cache"
+    env = {**os.environ, "MCRENDER_CACHE_DIR": str(cache)}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+
+    def render(name: str, environ) -> Path:
+        out = tmp_path / f"{name}.exr"
+        done = subprocess.run(
+            [sys.executable, "-m", "mcrender.cli", "render", "cornell-box", "--spp",
+             "2", "--width", "8", "--height", "8", "-o", str(out), "-q"],
+            env=environ, capture_output=True, text=True, timeout=600, check=False,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr[-1000:]
+        return out
+
+    first = render("first", env)
+    entries = sorted(p.name for p in cache.iterdir())
+    assert entries, "the first run stored its programs"
+    second = render("second", env)
+    assert sorted(p.name for p in cache.iterdir()) == entries  # all hits
+    a, b = exr.read_exr(first), exr.read_exr(second)
+    assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.variance, b.variance)
+    # off: a new cache folder is never made
+    render("third", {**env, "MCRENDER_CACHE_DIR": ""})
+    assert sorted(p.name for p in cache.iterdir()) == entries
