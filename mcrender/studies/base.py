@@ -28,7 +28,7 @@ from mcrender import runner, schema
 from mcrender.io import images, results
 from mcrender.rows import Row, csv_columns
 
-__all__ = ["Study", "NoSettings", "format_table"]
+__all__ = ["Study", "NoSettings", "format_table", "write_config"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,10 +94,7 @@ class Study:
     def write(self, result, folder: Path) -> list[str]:
         """Every output file into ``folder``; returns what was written (names)."""
         cfg = result.config
-        resolved = {"name": cfg.name, **cfg.raw}  # rerunning it reproduces the run
-        (folder / "config.toml").write_text(
-            config_lib.to_toml(resolved), encoding="utf-8"
-        )
+        write_config(folder, cfg)
         results.write_json(folder / "results.json", {
             "metadata": result.metadata,
             "results": [row.columns() for row in result.rows],
@@ -141,6 +138,13 @@ class Study:
     def notes(self, result) -> list[str]:
         """Lines the study adds after the table (a fit's posterior...)."""
         return []
+
+
+def write_config(folder: Path, cfg) -> None:
+    """``config.toml``: the config as resolved (its name and the command line's
+    overrides included), so that rerunning it reproduces the run."""
+    resolved = {"name": cfg.name, **cfg.raw}
+    (folder / "config.toml").write_text(config_lib.to_toml(resolved), encoding="utf-8")
 
 
 def _fmt(value, spec: str) -> str:

@@ -85,7 +85,7 @@ from mcrender.schema import Checker, ConfigError
 from mcrender.stats import moments
 from mcrender.stats import tests as stats_tests
 from mcrender.stats.chains import diagnostics, ensemble, estimate
-from mcrender.studies.base import Study, format_table
+from mcrender.studies.base import Study, format_table, write_config
 
 __all__ = ["KIND", "StudyConfig", "parse", "total_samples", "run", "METHODS"]
 
@@ -510,10 +510,7 @@ class MCMCStudy(Study):
 
     def write(self, result, folder: Path) -> list[str]:
         cfg = result.config
-        resolved = {"name": cfg.name, **cfg.raw}  # rerunning it reproduces the run
-        (folder / "config.toml").write_text(
-            config_lib.to_toml(resolved), encoding="utf-8"
-        )
+        write_config(folder, cfg)
         results.write_json(folder / "results.json", {
             "metadata": result.metadata, "results": result.rows,
         })  # fmt: skip
