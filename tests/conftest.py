@@ -91,3 +91,24 @@ def seed(request, record_property) -> int:
     record_property("base_seed", BASE_SEED)
     print(f"[seed] {request.node.nodeid}: {value} (base {BASE_SEED}, {SEED_MODE})")
     return value
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """Drop every compiled program after each test module.
+
+    Each XLA:CPU executable maps its code into memory; a whole-suite process compiles
+    thousands of programs, and past the kernel's limit of memory maps
+    (``vm.max_map_count``, 65530 by default) LLVM's next mapping fails and the
+    process dies in a compile (a segfault, seen in this suite at about 1000 tests).
+    Clearing JAX's caches and the harness's between modules frees them; within a
+    module, compile-once checks see the caches they built.
+    """
+    yield
+    import gc
+
+    from mcrender.stats import harness
+
+    harness._COMPILED.clear()
+    jax.clear_caches()
+    gc.collect()
