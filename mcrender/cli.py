@@ -329,7 +329,7 @@ def _render_plugins(args):
         )
     except ValueError as err:
         raise _BadInput(str(err)) from None
-    given = {f for f in _plugin_flags(args.estimator, args.termination)}
+    given = _plugin_flags(args.estimator, args.termination)
     for name in _all_plugin_flags() - given:
         if getattr(args, name, None) is not None:
             flag = "--" + name.replace("_", "-")

@@ -21,6 +21,7 @@ Floor 1: imports nothing from mcrender but :mod:`mcrender.limits`.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import math
 from collections.abc import Iterable, Mapping
@@ -144,7 +145,7 @@ class Checker:
 # --- domains --------------------------------------------------------------------
 
 
-class Domain:
+class Domain(abc.ABC):
     """The set of values a setting accepts.  ``validate`` returns the value as the
     setting's Python type or raises ValueError with a message *without* the key (the
     caller adds the config key or the flag)."""
@@ -152,11 +153,13 @@ class Domain:
     #: a boolean setting becomes a --flag/--no-flag pair on the command line
     is_flag: bool = False
 
+    @abc.abstractmethod
     def validate(self, value):
-        raise NotImplementedError
+        """The value as the setting's type, or ValueError (without the key)."""
 
+    @abc.abstractmethod
     def describe(self) -> str:
-        raise NotImplementedError
+        """The domain in words, for help texts ("a number (0, 1)")."""
 
 
 @dataclass(frozen=True)
@@ -272,8 +275,6 @@ def is_required(f: dataclasses.Field) -> bool:
     return f.default is MISSING and f.default_factory is MISSING
 
 
-_required = is_required
-
 
 def check(cls, **values):
     """An instance of settings class ``cls`` from keyword values, each validated by
@@ -285,7 +286,7 @@ def check(cls, **values):
                 kwargs[f.name] = f.metadata["domain"].validate(values.pop(f.name))
             except ValueError as err:
                 raise ValueError(f"{f.name}: {err}") from None
-        elif _required(f):
+        elif is_required(f):
             raise ValueError(f"{f.name}: missing ({f.metadata['help']})")
     if values:
         raise ValueError(f"unknown setting(s): {', '.join(sorted(values))}")
@@ -308,7 +309,7 @@ def parse(cls, table: Mapping, checker: Checker, key: str, prefix: str = "", **e
                 kwargs[f.name] = f.metadata["domain"].validate(table[name])
             except ValueError as err:
                 checker.fail(where, str(err))
-        elif _required(f):
+        elif is_required(f):
             checker.fail(where, f"missing ({f.metadata['help']})")
     try:
         return cls(**kwargs)
@@ -355,7 +356,7 @@ def add_arguments(
             continue
         seen.add(prefix + f.name)
         domain = f.metadata["domain"]
-        default = defaults.get(f.name, None if _required(f) else f.default)
+        default = defaults.get(f.name, None if is_required(f) else f.default)
         shown = "" if default is None else f" (default: {default})"
         text = f"{f.metadata['help']}; {domain.describe()}{shown}"
         dest = (prefix + f.name).replace("-", "_")
@@ -383,7 +384,7 @@ def from_arguments(cls, args, prefix: str = "", defaults: Mapping | None = None)
             if f.name in defaults:
                 kwargs[f.name] = defaults[f.name]
                 continue
-            if _required(f):
+            if is_required(f):
                 raise ValueError(f"{_flag(f, prefix)}: missing ({f.metadata['help']})")
             continue
         try:

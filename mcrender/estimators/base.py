@@ -18,6 +18,7 @@ Hosts never branch on an estimator's name: they call these.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from typing import Any, ClassVar
 
@@ -29,7 +30,7 @@ __all__ = ["EstimatorConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
-class EstimatorConfig:
+class EstimatorConfig(abc.ABC):
     """Settings of one estimator configuration (a frozen dataclass of settings)."""
 
     #: registered name (the config's ``estimator = ...``)
@@ -38,14 +39,14 @@ class EstimatorConfig:
     #: the result columns this estimator may fill (the CSV is the union over plugins)
     COLUMNS: ClassVar[tuple[str, ...]] = ()
 
+    @abc.abstractmethod
     def build(self, termination: Termination) -> tuple[Estimator, Any]:
         """(walk, traced params) for this configuration under ``termination``."""
-        raise NotImplementedError
 
     @property
+    @abc.abstractmethod
     def label(self) -> str:
         """Short description (the policy's label follows it in a row's label)."""
-        raise NotImplementedError
 
     def columns(self) -> dict:
         """Result columns of a row run with these settings (declared in COLUMNS)."""

@@ -20,7 +20,6 @@ study's own ``[plot]`` keys included: that is what the command line calls.
 
 from __future__ import annotations
 
-import dataclasses
 from importlib import resources
 from pathlib import Path
 
@@ -73,8 +72,7 @@ def loads(text: str, source: str = "<config>"):
     cfg = config_lib.from_raw(raw, source)
     experiment = [name for name, s in STUDIES.items() if not s.own_schema]
     c.string(cfg.plot, "plot.kind", experiment)
-    settings = STUDIES.get(cfg.plot).parse_settings(cfg.plot_table, source)
-    return dataclasses.replace(cfg, study=settings)
+    return STUDIES.get(cfg.plot).with_settings(cfg)
 
 
 def embedded_configs() -> list[str]:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 from mcrender import config as config_lib
 from mcrender import runner, schema
@@ -61,8 +61,16 @@ class Study:
 
     @classmethod
     def parse(cls, raw: dict, source: str):
-        """An own-schema study's config from its TOML table."""
-        raise NotImplementedError
+        """A config of this study from its TOML table: an experiment config
+        (:func:`mcrender.config.from_raw`) with the ``[plot]`` settings validated; a
+        study with a schema of its own (``own_schema``) overrides it."""
+        return cls.with_settings(config_lib.from_raw(raw, source))
+
+    @classmethod
+    def with_settings(cls, cfg):
+        """An experiment config with this study's ``[plot]`` settings attached."""
+        settings = cls.parse_settings(cfg.plot_table, cfg.source)
+        return dataclasses.replace(cfg, study=settings)
 
     # --- running ------------------------------------------------------------------
 
@@ -176,8 +184,3 @@ def format_table(rows: list[Row]) -> str:
     out = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
     out += [fmt.format(*line) for line in lines]
     return "\n".join(out)
-
-
-def settings_of(study_cls, cfg) -> Any:
-    """The validated settings of ``cfg``'s study (parsed from ``cfg.plot_table``)."""
-    return study_cls.parse_settings(cfg.plot_table, cfg.source)

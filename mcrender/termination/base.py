@@ -34,6 +34,7 @@ References:
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from collections.abc import Callable
 from typing import Any, ClassVar, NamedTuple
@@ -184,7 +185,7 @@ def concrete(value):
 
 
 @dataclasses.dataclass(frozen=True)
-class PolicyConfig:
+class PolicyConfig(abc.ABC):
     """Host side of a termination policy: its settings and what the hosts read.
 
     A subclass is a frozen dataclass whose fields are declared with
@@ -201,14 +202,14 @@ class PolicyConfig:
     #: the setting a variance-against-parameter plot sweeps (``"q"``), if any
     swept: ClassVar[str | None] = None
 
+    @abc.abstractmethod
     def build(self) -> Termination:
         """The traced policy (raises ValueError on values outside their domain)."""
-        raise NotImplementedError
 
     @property
+    @abc.abstractmethod
     def label(self) -> str:
         """Short description of these settings (appended to the estimator's label)."""
-        raise NotImplementedError
 
     @property
     def variant(self) -> str:

@@ -246,3 +246,18 @@ def test_bad_concrete_array_parameters_raise() -> None:
             continue
         accepted.append(name)
     assert not accepted, f"accepted without error: {accepted}"
+
+
+def test_a_policy_config_without_its_hooks_cannot_be_made() -> None:
+    """build and label are abstract: a plugin that forgets one fails at once."""
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Incomplete(T.PolicyConfig):
+        name = "incomplete"
+
+        def build(self):
+            return T.FixedDepth(1)
+
+    with pytest.raises(TypeError, match="label"):
+        Incomplete()
