@@ -40,6 +40,7 @@ __all__ = [
     "seed_from_key",
     "uniforms",
     "hash4",
+    "branch_key",
 ]
 
 #: Blocks of 4 uniforms reserved for each bounce (16 dimensions per bounce).
@@ -123,6 +124,20 @@ def offset_key(seed, query, first: tuple, offset) -> SampleKey:
     low = first_low + jnp.asarray(offset).astype(_U32)  # wraps modulo 2^32
     high = first_high + (low < first_low).astype(_U32)
     return wide_key(seed, query, high, low)
+
+
+def branch_key(key: SampleKey, depth, branch) -> SampleKey:
+    """The address of continuation ``branch`` of a walk split at vertex ``depth``.
+
+    Branch 0 keeps the parent's address (a walk that never splits reads the same
+    uniforms as before); branch j > 0 reads the stream of a seed word hashed from
+    (seed, depth, j), so every continuation of a split has its own address and a
+    split path can be replayed.  Nested splits hash again.
+    """
+    depth = jnp.asarray(depth, dtype=_U32)
+    branch = jnp.asarray(branch, dtype=_U32)
+    mixed = hash4(key.seed, depth, branch, _U32(0x7F4A7C15))[1]
+    return key._replace(seed=jnp.where(branch == _U32(0), key.seed, mixed))
 
 
 def seed_from_key(key: jax.Array) -> jax.Array:
