@@ -1,6 +1,7 @@
-"""Sampling: counter-based random streams and warps (uniforms -> samples, pdfs)."""
+"""Sampling: counter-based random streams, QMC building blocks, and warps (uniforms ->
+samples, pdfs)."""
 
-from mcrender.sampling import streams, warps
+from mcrender.sampling import qmc, streams, warps
 from mcrender.sampling.streams import SampleKey, make_key, uniforms
 
-__all__ = ["streams", "warps", "SampleKey", "make_key", "uniforms"]
+__all__ = ["qmc", "streams", "warps", "SampleKey", "make_key", "uniforms"]
