@@ -243,8 +243,13 @@ def _parser() -> argparse.ArgumentParser:
         "--alpha", type=_real, default=0.05,
         help="level of the replicated test (default 0.05)",
     )  # fmt: skip
-    calibrate.add_argument("--out", "-o", type=Path, default=None,
-                           help="output directory (default: runs/calibrate/<name>)")
+    calibrate.add_argument(
+        "--out",
+        "-o",
+        type=Path,
+        default=None,
+        help="output directory (default: runs/calibrate/<name>)",
+    )
     calibrate.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
     compare = sub.add_parser(
@@ -282,7 +287,8 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     sub.add_parser(
         "plugins",
-        help="list the registered estimators, termination policies and studies",
+        help="list the registered estimators, termination policies, samplers and "
+        "studies",
         description="Every plugin a config or `mcrender render` can name (the "
         "package's and those installed through entry points), with the keys it "
         "declares: domain, default and meaning.",
@@ -299,7 +305,7 @@ RENDER_DEFAULTS = {"nee": True, "start_depth": 5}
 def _plugin_arguments(parser) -> None:
     """The flags of every registered estimator and termination policy (a setting
     shared by several plugins is one flag; each is checked by the chosen plugin)."""
-    from mcrender.plugins import ESTIMATORS, TERMINATION
+    from mcrender.plugins import ESTIMATORS, SAMPLERS, TERMINATION
 
     parser.add_argument(
         "--estimator", default="path", choices=ESTIMATORS.names(),
@@ -311,48 +317,50 @@ def _plugin_arguments(parser) -> None:
         "min(max throughput, max_survival) after --start-depth bounces); "
         + "; ".join(f"{name}: {cls.summary}" for name, cls in TERMINATION.items()),
     )  # fmt: skip
+    parser.add_argument(
+        "--sampler", default="independent", choices=SAMPLERS.names(),
+        help="sampler (stream) plugin (default: independent); low-discrepancy ones "
+        "render R = --replicates randomisations of spp / R samples each; "
+        + "; ".join(f"{name}: {cls.summary}" for name, cls in SAMPLERS.items()),
+    )  # fmt: skip
     seen: set[str] = set()
-    for registry in (ESTIMATORS, TERMINATION):
+    for registry in (ESTIMATORS, TERMINATION, SAMPLERS):
         for _, cls in registry.items():
             cls.add_arguments(parser, seen, RENDER_DEFAULTS)
 
 
 def _render_plugins(args):
-    """(estimator settings, policy settings) from the flags (_BadInput names the
+    """(estimator, policy, sampler settings) from the flags (_BadInput names the
     flag)."""
-    from mcrender.plugins import ESTIMATORS, TERMINATION
+    from mcrender.plugins import ESTIMATORS, SAMPLERS, TERMINATION
 
     try:
         estimator = ESTIMATORS.get(args.estimator).from_arguments(args, RENDER_DEFAULTS)
-        policy = TERMINATION.get(args.termination).from_arguments(
-            args, RENDER_DEFAULTS
-        )
+        policy = TERMINATION.get(args.termination).from_arguments(args, RENDER_DEFAULTS)
+        sampler = SAMPLERS.get(args.sampler).from_arguments(args)
     except ValueError as err:
         raise _BadInput(str(err)) from None
-    given = _plugin_flags(args.estimator, args.termination)
+    chosen = {ESTIMATORS: args.estimator, TERMINATION: args.termination,
+              SAMPLERS: args.sampler}  # fmt: skip
+    given = set().union(*(r.get(n).argument_names() for r, n in chosen.items()))
     for name in _all_plugin_flags() - given:
         if getattr(args, name, None) is not None:
             flag = "--" + name.replace("_", "-")
             raise _BadInput(
                 f"{flag} does not apply to --estimator {args.estimator} "
-                f"--termination {args.termination}"
+                f"--termination {args.termination} --sampler {args.sampler}"
             )
-    return estimator, policy
-
-
-def _plugin_flags(estimator: str, policy: str) -> set[str]:
-    from mcrender.plugins import ESTIMATORS, TERMINATION
-
-    return ESTIMATORS.get(estimator).argument_names() | TERMINATION.get(
-        policy
-    ).argument_names()
+    problem = sampler.check_samples(args.spp)
+    if problem is not None:
+        raise _BadInput(f"--spp: {problem}")
+    return estimator, policy, sampler
 
 
 def _all_plugin_flags() -> set[str]:
-    from mcrender.plugins import ESTIMATORS, TERMINATION
+    from mcrender.plugins import ESTIMATORS, SAMPLERS, TERMINATION
 
     out: set[str] = set()
-    for registry in (ESTIMATORS, TERMINATION):
+    for registry in (ESTIMATORS, TERMINATION, SAMPLERS):
         for _, cls in registry.items():
             out |= cls.argument_names()
     return out
@@ -360,7 +368,7 @@ def _all_plugin_flags() -> set[str]:
 
 def _plugins(args) -> int:
     from mcrender import schema, studies
-    from mcrender.plugins import ESTIMATORS, TERMINATION
+    from mcrender.plugins import ESTIMATORS, SAMPLERS, TERMINATION
 
     def fields(settings):
         return [(f.name, f) for f in schema.settings_fields(settings)]
@@ -368,6 +376,7 @@ def _plugins(args) -> int:
     kinds = (
         ("estimators", "estimator", ESTIMATORS, lambda c: c.documented_settings()),
         ("termination policies", "termination", TERMINATION, fields),
+        ("samplers", "sampler", SAMPLERS, fields),
         ("studies", "[plot] kind", studies.STUDIES, lambda c: fields(c.Settings)),
     )
     for title, key, registry, settings in kinds:
@@ -409,7 +418,7 @@ def _check_resolution(cam, name: str) -> None:
 
 
 def _render(args) -> int:
-    from mcrender import __version__
+    from mcrender import __version__, schema
     from mcrender.io import images
     from mcrender.render import render
     from mcrender.scenes import mesh
@@ -426,7 +435,7 @@ def _render(args) -> int:
             f"--exposure must lie in [-{MAX_EXPOSURE:g}, {MAX_EXPOSURE:g}] stops, "
             f"got {args.exposure:g}"
         )
-    settings, policy = _render_plugins(args)
+    settings, policy, sampler = _render_plugins(args)
     loaded = mesh.load(args.scene, camera=args.camera)
     cam = loaded.camera
     if cam is None:
@@ -442,7 +451,7 @@ def _render(args) -> int:
     if getattr(settings, "nee", False) and not bool(loaded.scene.light_pmf.sum() > 0):
         raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
     estimator, params = settings.build(policy.build())
-    label = settings.label
+    label = " ".join(filter(None, [settings.label, sampler.label]))
 
     from tqdm import tqdm
 
@@ -464,6 +473,8 @@ def _render(args) -> int:
             args.spp,
             seed=args.seed,
             on_chunk=bar.update,
+            stream=sampler.build(),
+            replicates=sampler.replicates,
         )
     attributes = {
         "mcrender_version": __version__,
@@ -473,6 +484,8 @@ def _render(args) -> int:
         "estimator": label,
         "estimator_settings": settings.to_table(),
         "termination": policy.describe(),
+        "sampler": sampler.name,
+        "sampler_settings": schema.to_table(sampler),
         "seconds": float(image.seconds),
         "rays_per_sample": float(image.rays_per_sample),
     }

@@ -56,7 +56,8 @@ from typing import Any
 
 from mcrender import limits, schema
 from mcrender.estimators.base import EstimatorConfig
-from mcrender.plugins import ESTIMATORS, TERMINATION
+from mcrender.plugins import ESTIMATORS, SAMPLERS, TERMINATION
+from mcrender.sampling.samplers import IndependentConfig, SamplerConfig
 from mcrender.scenes import analytic, mesh
 from mcrender.schema import Checker, ConfigError
 from mcrender.termination import PolicyConfig
@@ -130,11 +131,12 @@ class QueryConfig:
 
 @dataclass(frozen=True)
 class EstimatorEntry:
-    """One estimator configuration of a config: an estimator's settings and a
-    termination policy's settings (both plugins, both typed records)."""
+    """One estimator configuration of a config: an estimator's settings, a
+    termination policy's settings and a sampler's (all plugins, typed records)."""
 
     estimator: EstimatorConfig
     policy: PolicyConfig
+    sampler: SamplerConfig = field(default_factory=IndependentConfig)
 
     def build(self):
         """(estimator walk, traced params) for this configuration."""
@@ -142,20 +144,27 @@ class EstimatorEntry:
 
     @property
     def label(self) -> str:
-        return f"{self.estimator.label} {self.policy.label}"
+        return " ".join(
+            filter(None, [self.estimator.label, self.policy.label, self.sampler.label])
+        )
 
     @property
     def variant(self) -> str:
         """The configuration without its swept number (q or N): a plot series."""
-        return f"{self.estimator.variant} {self.policy.variant}"
+        return " ".join(
+            filter(
+                None, [self.estimator.variant, self.policy.variant, self.sampler.label]
+            )
+        )
 
     def columns(self) -> dict:
         """The result columns that describe this configuration (declared by the
-        estimator and the policy)."""
+        estimator, the policy and the sampler)."""
         return {
             "termination": self.policy.name,
             **self.estimator.columns(),
             **self.policy.columns(),
+            **self.sampler.columns(),
         }
 
     def to_table(self) -> dict:
@@ -165,6 +174,8 @@ class EstimatorEntry:
             **self.estimator.to_table(),
             "termination": self.policy.name,
             **schema.to_table(self.policy),
+            "sampler": self.sampler.name,
+            **schema.to_table(self.sampler),
         }
 
 
@@ -194,16 +205,30 @@ class ExperimentConfig:
             raw["samples"] = samples
         if seed is not None:
             raw["seed"] = seed
-        return replace(
+        out = replace(
             self,
             samples=self.samples if samples is None else samples,
             seed=self.seed if seed is None else seed,
             raw=raw,
         )
+        check_sample_counts(out)
+        return out
+
+
+def check_sample_counts(cfg: ExperimentConfig) -> None:
+    """Each configuration's sample count (``samples``, or a scene's ``spp``) must
+    split into its sampler's replicates (ConfigError names the key)."""
+    for scene in cfg.scenes:
+        image = scene.is_mesh and scene.pixel is None
+        count = (scene.spp or cfg.samples) if image else cfg.samples
+        key = "scene.spp" if image and scene.spp else "samples"
+        for entry in cfg.estimators:
+            problem = entry.sampler.check_samples(count)
+            if problem is not None:
+                raise ConfigError(cfg.source, key, f"{problem} (in {entry.label!r})")
 
 
 # --- validation helpers -------------------------------------------------------
-
 
 
 def _axis(value) -> list:
@@ -316,7 +341,7 @@ def _colour(c: Checker, value, key: str, sweep: bool) -> list[tuple[float, ...]]
 
 # --- estimators ---------------------------------------------------------------
 
-_ENTRY_KEYS = ("estimator", "termination")
+_ENTRY_KEYS = ("estimator", "termination", "sampler")
 
 
 def _plugin_keys(registry) -> dict[str, set[str]]:
@@ -328,7 +353,10 @@ def _estimators(c: Checker, raw) -> tuple[EstimatorEntry, ...]:
         c.fail("estimators", "must be a non-empty list of [[estimators]] tables")
     estimator_keys = _plugin_keys(ESTIMATORS)
     policy_keys = _plugin_keys(TERMINATION)
-    known = set(_ENTRY_KEYS).union(*estimator_keys.values(), *policy_keys.values())
+    sampler_keys = _plugin_keys(SAMPLERS)
+    known = set(_ENTRY_KEYS).union(
+        *estimator_keys.values(), *policy_keys.values(), *sampler_keys.values()
+    )
     out: list[EstimatorEntry] = []
     for i, entry in enumerate(raw):
         key = f"estimators[{i}]"
@@ -339,6 +367,8 @@ def _estimators(c: Checker, raw) -> tuple[EstimatorEntry, ...]:
         )
         for policy in _axis(entry.get("termination", "roulette")):
             c.string(policy, f"{key}.termination", TERMINATION.names())
+        for sampler in _axis(entry.get("sampler", "independent")):
+            c.string(sampler, f"{key}.sampler", SAMPLERS.names())
         c.keys(entry, known, key)
         axes = {k: _axis(v) for k, v in entry.items() if k != "estimator"}
         for k, values in axes.items():
@@ -347,31 +377,43 @@ def _estimators(c: Checker, raw) -> tuple[EstimatorEntry, ...]:
         names = list(axes)
         for combo in itertools.product(*(axes[k] for k in names)):
             values = dict(zip(names, combo, strict=True))
-            out.append(_entry(c, key, name, values, estimator_keys, policy_keys))
+            out.append(
+                _entry(c, key, name, values, estimator_keys, policy_keys, sampler_keys)
+            )
     return tuple(out)
 
 
-def _entry(c: Checker, key, name, values, estimator_keys, policy_keys):
-    """One configuration: the estimator's keys to it, the policy's to the policy."""
+def _entry(c: Checker, key, name, values, estimator_keys, policy_keys, sampler_keys):
+    """One configuration: the estimator's keys to it, the policy's to the policy,
+    the sampler's to the sampler."""
     policy_name = c.string(
         values.get("termination", "roulette"), f"{key}.termination", TERMINATION.names()
     )
+    sampler_name = c.string(
+        values.get("sampler", "independent"), f"{key}.sampler", SAMPLERS.names()
+    )
     own, policy_own = estimator_keys[name], policy_keys[policy_name]
+    sampler_own = sampler_keys[sampler_name]
     for k in values:
-        if k in _ENTRY_KEYS or k in own or k in policy_own:
+        if k in _ENTRY_KEYS or k in own or k in policy_own or k in sampler_own:
             continue
-        if any(k in keys for keys in policy_keys.values()):
-            c.fail(
-                f"{key}.{k}",
-                f"does not apply to termination = {policy_name!r} "
-                f"(its keys: {', '.join(sorted(policy_own)) or 'none'})",
-            )
+        for kind, chosen, keys in (
+            ("termination", policy_name, policy_keys),
+            ("sampler", sampler_name, sampler_keys),
+        ):
+            if any(k in ks for ks in keys.values()):
+                theirs = ", ".join(sorted(keys[chosen])) or "none"
+                c.fail(
+                    f"{key}.{k}",
+                    f"does not apply to {kind} = {chosen!r} (its keys: {theirs})",
+                )
         c.fail(f"{key}.{k}", f"does not apply to estimator = {name!r}")
     estimator = ESTIMATORS.get(name).parse(
         {k: v for k, v in values.items() if k in own}, c, key
     )
     policy = _policy(c, key, TERMINATION.get(policy_name), values, policy_own)
-    return EstimatorEntry(estimator, policy)
+    sampler = _policy(c, key, SAMPLERS.get(sampler_name), values, sampler_own)
+    return EstimatorEntry(estimator, policy, sampler)
 
 
 def _policy(c: Checker, key, cls, values, own):
@@ -470,7 +512,7 @@ def from_raw(raw: dict, source: str = "<config>") -> ExperimentConfig:
         o = [query.origin[i] - s.center[i] for i in range(3)]
         if math.fsum(x * x for x in o) >= s.radius**2:
             c.fail("query.origin", "must lie strictly inside the sphere")
-    return ExperimentConfig(
+    cfg = ExperimentConfig(
         name=name,
         description=c.string(raw.get("description", ""), "description"),
         seed=seed,
@@ -485,6 +527,8 @@ def from_raw(raw: dict, source: str = "<config>") -> ExperimentConfig:
         source=source,
         raw=raw,
     )
+    check_sample_counts(cfg)
+    return cfg
 
 
 def experiment_name(c: Checker, raw: dict) -> str:

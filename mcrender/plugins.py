@@ -10,6 +10,7 @@ entry-point group           a plugin is                  named in a config by
 ``mcrender.estimators``     an ``EstimatorConfig``       ``estimator = "NAME"``
                             subclass
 ``mcrender.termination``    a ``PolicyConfig`` subclass  ``termination = "NAME"``
+``mcrender.samplers``       a ``SamplerConfig`` subclass ``sampler = "NAME"``
 ``mcrender.studies``        a ``Study`` subclass         ``[plot] kind = "NAME"``
 ==========================  ===========================  ==========================
 
@@ -36,10 +37,12 @@ from typing import Any
 
 from mcrender.estimators import BUILTIN as ESTIMATOR_BUILTINS
 from mcrender.estimators.base import EstimatorConfig
+from mcrender.sampling.samplers import BUILTIN as SAMPLER_BUILTINS
+from mcrender.sampling.samplers import SamplerConfig
 from mcrender.termination import BUILTIN as POLICY_BUILTINS
 from mcrender.termination import PolicyConfig
 
-__all__ = ["PluginError", "Registry", "ESTIMATORS", "TERMINATION"]
+__all__ = ["PluginError", "Registry", "ESTIMATORS", "TERMINATION", "SAMPLERS"]
 
 
 class PluginError(ValueError):
@@ -111,9 +114,7 @@ class Registry:
     def get(self, name: str):
         plugins = self._load()
         if name not in plugins:
-            raise KeyError(
-                f"unknown {self.kind} {name!r}; known: {', '.join(plugins)}"
-            )
+            raise KeyError(f"unknown {self.kind} {name!r}; known: {', '.join(plugins)}")
         return plugins[name]
 
     def __contains__(self, name: str) -> bool:
@@ -131,10 +132,15 @@ class Registry:
 
 
 ESTIMATORS = Registry(
-    "estimator", "mcrender.estimators", lambda: EstimatorConfig,
+    "estimator",
+    "mcrender.estimators",
+    lambda: EstimatorConfig,
     lambda: ESTIMATOR_BUILTINS,
 )
 TERMINATION = Registry(
     "termination policy", "mcrender.termination", lambda: PolicyConfig,
     lambda: POLICY_BUILTINS,
 )  # fmt: skip
+SAMPLERS = Registry(
+    "sampler", "mcrender.samplers", lambda: SamplerConfig, lambda: SAMPLER_BUILTINS
+)

@@ -49,28 +49,39 @@ def render(
     chunk: int = harness.DEFAULT_CHUNK,
     lanes: int = harness.DEFAULT_LANES,
     record_depth: int = 1,
+    stream=None,
+    replicates: int = 0,
 ) -> Image:
     """Render ``spp`` samples per pixel of camera ``cam`` (a :class:`Camera`).
 
     ``record_depth`` > 1 keeps per-pixel statistics of each term L_k in
-    ``image.result.per_bounce`` ([pixels, K, 4]).
+    ``image.result.per_bounce`` ([pixels, K, 4]).  ``stream`` and ``replicates``
+    choose the sampler (:func:`mcrender.stats.harness.run`): with R >= 2
+    replicates, ``spp`` = R × N and each pixel's error bar is the spread of its R
+    replicate means; ``variance`` is then N times the variance of a replicate mean
+    (the per-sample variance independent samples would need for that error).
     """
+    if replicates and spp % replicates:
+        raise ValueError(f"spp = {spp} is not a multiple of replicates = {replicates}")
     width, height = cam.width, cam.height
     queries = Ray(
         np.zeros((width * height, 3), np.float32),
         np.zeros((width * height, 3), np.float32),
     )
     result = harness.run(
-        through_camera(estimator, cam), scene, queries, params, spp, seed=seed,
+        through_camera(estimator, cam), scene, queries, params,
+        spp // replicates if replicates else spp, seed=seed,
         record_depth=record_depth, chunk=chunk, lanes=lanes, on_chunk=on_chunk,
+        stream=stream, replicates=replicates,
     )  # fmt: skip
+    scale = result.points if result.replicates else 1
     rgb_m = moments.Moments(*(np.asarray(f)[:, :3] for f in result.estimate))
     shape = (height, width, 3)
     rays = moments.reduce(result.rays, axis=0)
     length = moments.reduce(result.path_length, axis=0)
     return Image(
         rgb=np.asarray(rgb_m.mean).reshape(shape),
-        variance=np.asarray(moments.variance(rgb_m)).reshape(shape),
+        variance=(np.asarray(moments.variance(rgb_m)) * scale).reshape(shape),
         stderr=np.asarray(moments.stderr(rgb_m)).reshape(shape),
         spp=int(spp),
         seconds=result.seconds,

@@ -16,7 +16,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from mcrender.config import EstimatorEntry
-from mcrender.plugins import ESTIMATORS, TERMINATION
+from mcrender.plugins import ESTIMATORS, SAMPLERS, TERMINATION
 
 __all__ = ["Row", "Terms", "csv_columns", "SCENE_COLUMNS", "MEASURED_COLUMNS"]
 
@@ -53,6 +53,9 @@ class Row:
     ci_high: float | None = None
     variance_stderr: float | None = None
     rays_stderr: float | None = None
+    #: degrees of freedom of the error bar and tests: n - 1, or R - 1 for R
+    #: randomised-QMC replicates (whose variance is then N x a replicate mean's)
+    error_dof: int | None = None
     # --- the bias test (rows with a closed form) ------------------------------------
     reference: float | None = None
     bias: float | None = None
@@ -112,8 +115,13 @@ MEASURED_COLUMNS = tuple(
 
 def csv_columns() -> tuple[str, ...]:
     """Columns of results.csv, in order: the scene, what the registered plugins
-    declare (estimators, then policies), then the measured figures."""
-    declared = ("termination",) + ESTIMATORS.columns() + TERMINATION.columns()
+    declare (estimators, policies, then samplers), then the measured figures."""
+    declared = (
+        ("termination",)
+        + ESTIMATORS.columns()
+        + TERMINATION.columns()
+        + SAMPLERS.columns()
+    )
     out = dict.fromkeys(SCENE_COLUMNS + declared + MEASURED_COLUMNS)
     return tuple(out)
 

@@ -167,19 +167,24 @@ def run_experiment(
         for i, entry in enumerate(cfg.estimators):
             estimator, params = entry.build()
             seed = (cfg.seed + i) % 2**32 if independent_streams else cfg.seed
+            replicates = entry.sampler.replicates
             result = harness.run(
                 estimator,
                 scene,
                 query,
                 params,
-                cfg.samples,
+                entry.sampler.points(cfg.samples),
                 seed=seed,
                 record_depth=cfg.record_depth,
                 on_chunk=on_samples,
+                stream=entry.sampler.build(),
+                replicates=replicates,
             )
+            # the Hill index needs independent raw samples: none for randomised QMC,
+            # whose replicate means get the moment checks only
             tail = (
                 None
-                if reference is None
+                if reference is None or replicates
                 else _tail_samples(estimator, scene, query, params, result, seed)
             )
             row, bounce = _row(
@@ -240,10 +245,14 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
             seed=cfg.seed,
             on_chunk=on_samples,
             record_depth=cfg.record_depth,
+            stream=entry.sampler.build(),
+            replicates=entry.sampler.replicates,
         )
         y_mean = image.rgb @ np.asarray(harness.LUMINANCE)
-        y = moments.Moments(*(np.asarray(f)[:, Y] for f in image.result.estimate))
-        y_var = np.asarray(moments.variance(y))
+        # per pixel: the variance of a sample (or, for randomised QMC, its
+        # equivalent: N x the variance of a replicate mean), so y_var / spp is the
+        # squared error of a pixel either way
+        y_var = np.asarray(image.result.per_sample_variance)[:, Y]
         variance = float(np.mean(y_var))
         seconds = image.seconds / (spp * cam.width * cam.height)
         name = f"{len(images):02d}-{_slug(entry.label)}"
@@ -261,6 +270,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
             efficiency=float(tests.efficiency(variance, seconds)),
             efficiency_rays=float(tests.efficiency(variance, image.rays_per_sample)),
             verdict="image (no closed form)",
+            error_dof=_dof(image.result),
             image=f"{name}.exr",
         )  # fmt: skip
         rows.append(row)
@@ -268,13 +278,14 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
         # whole-image statistics of each term: pixel means and variances averaged
         pb = moments.Moments(*(np.asarray(f)[:, :, Y] for f in image.result.per_bounce))
         pixels = pb.count.shape[0]
+        scale = image.result.points if image.result.replicates else 1
         per_bounce.append(Terms(
             label=row.label,
             k=list(range(cfg.record_depth)),
             mean=np.mean(pb.mean, axis=0).tolist(),
             stderr=(np.sqrt(np.sum(moments.variance(pb) / pb.count, axis=0))
                     / pixels).tolist(),
-            variance=np.mean(moments.variance(pb), axis=0).tolist(),
+            variance=np.mean(moments.variance(pb) * scale, axis=0).tolist(),
             reference=None,
             cost=[entry.estimator.term_cost(k) for k in range(cfg.record_depth)],
             variant=entry.variant,
@@ -352,7 +363,10 @@ def _row(
     est = _select(result.estimate, (0, Y))
     known = reference is not None
     test = tests.mean_test(est, reference if known else est.mean, alpha=alpha)
-    variance = float(moments.variance(est))
+    # a sample's variance, or for randomised QMC its equivalent (N x the variance of
+    # a replicate mean): efficiencies compare across samplers
+    scale = result.points if result.replicates else 1
+    variance = float(moments.variance(est)) * scale
     rays = float(result.rays.mean[0])
     seconds = result.seconds / result.n
     # with raw samples diagnose adds the Hill check (index significantly below 4:
@@ -381,7 +395,8 @@ def _row(
         ci_low=float(test.ci_low),
         ci_high=float(test.ci_high),
         variance=variance,
-        variance_stderr=float(moments.variance_stderr(est)),
+        variance_stderr=float(moments.variance_stderr(est)) * scale,
+        error_dof=_dof(result),
         reference=reference,
         bias=float(est.mean) - reference if known else None,
         expected_bias=expected_bias,
@@ -425,7 +440,7 @@ def _row(
         k=list(range(cfg.record_depth)),
         mean=np.asarray(pb.mean, float).tolist(),
         stderr=np.asarray(moments.stderr(pb), float).tolist(),
-        variance=np.asarray(moments.variance(pb), float).tolist(),
+        variance=(np.asarray(moments.variance(pb), float) * scale).tolist(),
         reference=None
         if ref_terms is None
         else _bounce_reference(scene, entry, cfg.record_depth, in_cap),
@@ -434,6 +449,11 @@ def _row(
         scene_label=scene_cfg.label,
     )
     return row, bounce
+
+
+def _dof(result) -> int:
+    """Degrees of freedom of a row's error bar: n - 1, or R - 1 for R replicates."""
+    return (result.replicates or result.n) - 1
 
 
 def _bounce_reference(scene, entry, rows: int, in_cap: bool) -> list[float]:

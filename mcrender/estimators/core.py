@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mcrender import limits
 from mcrender.types import Estimator, EstimatorInfo, Ray
 
 
@@ -12,7 +13,8 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
     """One estimate of L along ``ray`` and its per-depth decomposition.
 
     A pure function of (key, scene, ray, params), safe under ``jit`` and ``vmap``.
-    The walk is unbounded under roulette; ``info.per_bounce[max_depth - 1]`` gathers
+    The walk is unbounded under roulette up to :data:`mcrender.limits.MAX_DEPTH`
+    bounces, where it ends; ``info.per_bounce[max_depth - 1]`` gathers
     every term from depth max_depth - 1 on, and the estimate equals
     ``info.per_bounce.sum(0)``.
 
@@ -22,7 +24,9 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
     state = estimator.init(key, scene, ray, params)
 
     def cond(carry):
-        return ~carry[2]
+        # a walk ends at MAX_DEPTH bounces, as in the harness: a policy or stream
+        # that never stops cannot hang a run
+        return ~carry[2] & (carry[4] < limits.MAX_DEPTH)
 
     def body(carry):
         state, per_bounce, _, rays, _, _ = carry

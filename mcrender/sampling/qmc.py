@@ -97,6 +97,7 @@ __all__ = [
     "sobol_plain",
     "sobol_plain_numpy",
     "permute",
+    "permute_pow2",
     "permute_numpy",
     "cmj",
     "cmj_numpy",
@@ -289,6 +290,18 @@ def _sobol_dims(gray, first: int, dims: int, xp: ModuleType):
     [..., dims].  The product over GF(2) of the direction matrix and the index bits,
     as the XOR of 4 byte-table lookups per coordinate."""
     u = _u(xp)
+    if xp is not np:
+        # inside jit: the masked XOR of the 32 direction numbers, elementwise only.
+        # (The byte-table gathers below run faster in isolation, but inside a
+        # triangle scene's walk loop XLA:CPU took minutes to compile them.)
+        rows = SOBOL_DIRECTIONS[first : first + dims]  # [dims, 32]
+        g = gray[..., None]
+        out = jnp.zeros(gray.shape + (dims,), jnp.uint32)
+        for j in range(32):
+            bit = (g >> u(j)) & u(1)
+            column = jnp.asarray(rows[:, j]).reshape((1,) * gray.ndim + (dims,))
+            out = out ^ (bit * column)
+        return out
     dim = _leading(xp.arange(dims, dtype=np.int32), gray.ndim, xp)
     out = None
     for k in range(4):
@@ -625,6 +638,23 @@ def permute(i, n, seed) -> jax.Array:
         uint32 in [0, n): for fixed (n, seed), a bijection of [0, n).
     """
     return _permute(i, n, seed, jnp)
+
+
+def permute_pow2(i, n, seed) -> jax.Array:
+    """A hashed permutation of [0, n) for n a power of 2 (traced), without a loop.
+
+    One round of Kensler's hash is a bijection of the low k bits (n = 2^k), so no
+    cycle walking is needed: cheap inside a walk's loop, where the ``while_loop`` of
+    :func:`permute` made XLA:CPU's compile of a triangle-scene kernel take minutes.
+    ``i`` must lie in [0, n); for an n that is not a power of 2 the result is
+    ``i & (2^k - 1)`` permuted for the next power of 2 above n (not a bijection of
+    [0, n): use :func:`permute`).
+    """
+    i, n, p = _broadcast(jnp, i, n, seed)
+    w = jnp.maximum(n, jnp.uint32(1)) - jnp.uint32(1)
+    for shift in (1, 2, 4, 8, 16):
+        w = w | (w >> jnp.uint32(shift))
+    return _permute_round(i & w, w, p, jnp)
 
 
 def cmj(s, n, seed) -> jax.Array:

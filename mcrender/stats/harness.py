@@ -42,8 +42,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mcrender import types
+from mcrender import limits, types
 from mcrender.estimators.core import sample
+from mcrender.sampling import streams
 from mcrender.sampling.streams import offset_key, split_index
 from mcrender.stats import moments as mom
 from mcrender.types import Estimator, Ray
@@ -89,6 +90,19 @@ class RunResult(NamedTuple):
     seconds: float  # wall time of the runs, compilation excluded
     compile_seconds: float
     lane_occupancy: float  # mean fraction of lanes doing useful work
+    #: randomised QMC (:func:`run_replicated`): R replicates of ``points`` samples,
+    #: ``estimate``/``per_bounce`` being the moments of the R replicate means; 0 for
+    #: the moments of the samples themselves
+    replicates: int = 0
+    points: int = 0
+
+    @property
+    def per_sample_variance(self) -> np.ndarray:
+        """Variance of one sample, or its equivalent for randomised QMC: N times the
+        variance of a replicate mean (what N independent samples would need to give
+        the same error), so efficiencies compare across streams.  [Q, 4]"""
+        var = mom.variance(self.estimate)
+        return var * self.points if self.replicates else var
 
 
 class _TeamSums(NamedTuple):
@@ -260,8 +274,8 @@ def _prologue(
 
 
 def _fresh(estimator, scene, params, seed, first_sample):
-    """The walks' initial states for (origin, direction, query id, sample) lanes."""
-    seed = jnp.asarray(seed, jnp.uint32)
+    """The walks' initial states for (origin, direction, query id, sample) lanes;
+    ``seed`` is a :class:`~mcrender.sampling.streams.StreamSeed` (which stream)."""
 
     def fresh(origin, direction, qid, s):
         key = offset_key(seed, qid, first_sample, s)
@@ -313,7 +327,9 @@ def _loop(
             (estimate, per_bounce, ray_count), it
         )
         # --- statistics of the samples that finished ------------------------------
-        finished = active & out.done
+        # a walk past MAX_DEPTH bounces ends there (a policy or stream that never
+        # stops would hang the run; the bias is zero in float32 for any albedo < 1)
+        finished = active & (out.done | (out.depth >= limits.MAX_DEPTH))
         fin = by_team(finished)
         n_done, n_rr = counts
         est_s, pb_s, aux_s = stats
@@ -568,8 +584,8 @@ def _check(n: int, record_depth: int) -> None:
 def _tasks(n_queries: int, n: int, qb: int, sc: int, scene, rays: Ray, seed, params):
     """The chunks of a run, in merge order: (block, queries in it, samples in the
     chunk, kernel arguments).  The first sample of a chunk is a 64-bit index, passed
-    as its (high, low) uint32 words: a run may take more than 2^32 samples."""
-    seed = np.uint32(seed)
+    as its (high, low) uint32 words: a run may take more than 2^32 samples.
+    ``seed`` is the run's :class:`~mcrender.sampling.streams.StreamSeed`."""
     tasks = []
     for b, q0 in enumerate(range(0, n_queries, qb)):
         nq = min(qb, n_queries - q0)
@@ -595,6 +611,8 @@ def run(
     chunk: int = DEFAULT_CHUNK,
     lanes: int = DEFAULT_LANES,
     on_chunk: Callable[[int], None] | None = None,
+    stream: streams.Stream | None = None,
+    replicates: int = 0,
 ) -> RunResult:
     """Take ``n`` samples of ``estimator`` for each query ray; return their statistics.
 
@@ -611,8 +629,21 @@ def run(
             progress updates).  On the CPU, chunks run concurrently, one per core.
         lanes: walks stepped in parallel by each chunk.
         on_chunk: called with the number of samples done after each chunk, in order.
+        stream: how addresses become uniforms (default: independent uniforms,
+            :data:`mcrender.sampling.streams.INDEPENDENT`).
+        replicates: 0 for the statistics of the ``n`` samples; R >= 2 for
+            randomised QMC: R independent randomisations of ``n`` points each
+            (:func:`run_replicated`), whose statistics are those of the R
+            replicate means.
     """
+    if replicates:
+        return run_replicated(
+            estimator, scene, rays, params, n, replicates, seed=seed,
+            record_depth=record_depth, chunk=chunk, lanes=lanes, on_chunk=on_chunk,
+            stream=stream,
+        )  # fmt: skip
     _check(n, record_depth)
+    seed = streams.stream_seed(_seed_word(seed), n, stream)
     rays = _as_rays(rays)
     n_queries = rays.origin.shape[0]
     workers = _workers()
@@ -688,6 +719,77 @@ def run(
     )
 
 
+def _seed_word(seed) -> int:
+    seed = int(seed)
+    if not 0 <= seed < 2**32:
+        raise ValueError(f"a seed is a uint32 in [0, 2**32), got {seed}")
+    return seed
+
+
+def run_replicated(
+    estimator: Estimator,
+    scene,
+    rays: Ray,
+    params,
+    points: int,
+    replicates: int,
+    seed: int = 0,
+    record_depth: int = 8,
+    chunk: int = DEFAULT_CHUNK,
+    lanes: int = DEFAULT_LANES,
+    on_chunk: Callable[[int], None] | None = None,
+    stream: streams.Stream | None = None,
+) -> RunResult:
+    """Randomised QMC: R independent randomisations of ``points`` samples each.
+
+    The samples of one randomisation are not independent (a low-discrepancy point
+    set is built so that they are not), so their sample variance says nothing about
+    the error of their mean.  The error comes from the spread *between*
+    randomisations: replicate r runs the stream with the seed word
+    :func:`~mcrender.sampling.streams.replicate_seed` (seed, r) and sample indices
+    0 … N - 1, and its mean is one draw of an unbiased estimator of the integral.
+
+    Returns a :class:`RunResult` whose ``estimate`` and ``per_bounce`` are the
+    moments of the R replicate means (count R: a t-test on them has R - 1 degrees of
+    freedom, and ``stderr`` is the error of the overall mean), while ``rays`` and
+    ``path_length`` are per-sample costs over all R × N samples; ``n`` is R × N,
+    ``replicates`` R and ``points`` N.  The replicates run one after another through
+    the same compiled program (the seed is traced).
+    """
+    _check(points, record_depth)
+    replicates = int(replicates)
+    if replicates < 2:
+        raise ValueError(
+            f"randomised QMC needs at least 2 replicates for an error bar, "
+            f"got {replicates}"
+        )
+    word = _seed_word(seed)
+    runs = []
+    for r in range(replicates):
+        runs.append(
+            run(
+                estimator, scene, rays, params, points,
+                seed=int(streams.replicate_seed(word, r)), record_depth=record_depth,
+                chunk=chunk, lanes=lanes, on_chunk=on_chunk, stream=stream,
+            )
+        )  # fmt: skip
+    means = np.stack([np.asarray(res.estimate.mean) for res in runs])
+    pb_means = np.stack([np.asarray(res.per_bounce.mean) for res in runs])
+    return RunResult(
+        estimate=mom.from_samples_host(means, axis=0),
+        per_bounce=mom.from_samples_host(pb_means, axis=0),
+        rays=mom.merge_all([res.rays for res in runs]),
+        path_length=mom.merge_all([res.path_length for res in runs]),
+        terminated_by_rr=np.mean([res.terminated_by_rr for res in runs], axis=0),
+        n=int(points) * replicates,
+        seconds=sum(res.seconds for res in runs),
+        compile_seconds=sum(res.compile_seconds for res in runs),
+        lane_occupancy=float(np.mean([res.lane_occupancy for res in runs])),
+        replicates=replicates,
+        points=int(points),
+    )
+
+
 def samples(
     estimator: Estimator,
     scene,
@@ -697,6 +799,8 @@ def samples(
     seed: int = 0,
     record_depth: int = 8,
     first_sample: int = 0,
+    stream: streams.Stream | None = None,
+    points: int = 0,
 ):
     """Per-sample values, one walk per (query, sample) address.
 
@@ -716,7 +820,7 @@ def samples(
         rays,
         split_index(first_sample),
         np.int32(n),
-        np.uint32(seed),
+        streams.stream_seed(_seed_word(seed), points, stream),
         params,
         int(n),
     )

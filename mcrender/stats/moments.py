@@ -42,6 +42,7 @@ Array = jax.Array
 __all__ = [
     "Moments",
     "from_samples",
+    "from_samples_host",
     "to_host",
     "merge",
     "merge_all",
@@ -160,6 +161,30 @@ def _from_samples(x: Array, mask: Array | None, axis: int) -> Moments:
     mean = jnp.squeeze(pivot + my, axis=axis) + c
     mean = jnp.where(count > 0, mean, 0)
     return Moments(count, mean, m2, m3, m4, lo, hi)
+
+
+def from_samples_host(x: Any, axis: int = 0) -> Moments:
+    """:func:`from_samples` on the host, in float64 (numpy, two passes).
+
+    For a few values that are themselves estimates (the replicate means of
+    randomised QMC): their spread may be far below float32's resolution of them.
+    """
+    x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
+    if x.shape[0] == 0:
+        return _host(_empty_like(x.shape[1:], jnp.float32))
+    n = np.full(x.shape[1:], float(x.shape[0]))
+    mean = np.mean(x, axis=0)
+    d = x - mean
+    d2 = d * d
+    return Moments(
+        count=n,
+        mean=mean,
+        m2=np.sum(d2, axis=0),
+        m3=np.sum(d2 * d, axis=0),
+        m4=np.sum(d2 * d2, axis=0),
+        min=np.min(x, axis=0),
+        max=np.max(x, axis=0),
+    )
 
 
 def _empty_like(shape: tuple[int, ...], dtype: Any) -> Moments:

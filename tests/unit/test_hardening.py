@@ -7,6 +7,7 @@ from __future__ import annotations
 import random
 import tomllib
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -32,7 +33,8 @@ def test_addresses_below_2_32_are_unchanged():
     for index in (0, 1, 2**31 - 1, 2**31, 2**32 - 1):
         wide = streams.make_key(7, 3, index)
         old = streams.SampleKey(jnp.uint32(7), jnp.uint32(3), jnp.uint32(index))
-        assert all(int(a) == int(b) for a, b in zip(wide, old, strict=True))
+        pairs = zip(jax.tree.leaves(wide), jax.tree.leaves(old), strict=True)
+        assert all(int(a) == int(b) for a, b in pairs)
         u = streams.uniforms(wide, 2)
         assert np.array_equal(u, streams.uniforms(old, 2))
 
@@ -42,7 +44,8 @@ def test_offset_key_carries_into_the_high_word():
     for offset, index in ((1, 2**32 - 1), (2, 2**32), (5, 2**32 + 3)):
         a = streams.offset_key(9, 0, first, jnp.int32(offset))
         b = streams.make_key(9, 0, index)
-        assert all(int(x) == int(y) for x, y in zip(a, b, strict=True))
+        pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+        assert all(int(x) == int(y) for x, y in pairs)
 
 
 def test_high_indices_have_their_own_streams():

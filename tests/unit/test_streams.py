@@ -149,6 +149,6 @@ def test_same_address_same_bits_under_jit_and_vmap() -> None:
 
 def test_make_key_dtypes() -> None:
     key = make_key(2**32 - 1, 3, 4)
-    for f in key:
+    for f in jax.tree.leaves(key):
         assert f.dtype == jnp.uint32 and f.shape == ()
     assert int(key.seed) == 2**32 - 1
