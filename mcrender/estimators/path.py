@@ -50,12 +50,19 @@ from mcrender.sampling import streams, warps
 from mcrender.scenes import base
 from mcrender.types import Estimator, Ray, StepOutput, luminance
 
-__all__ = ["PathOptions", "PathParams", "PathState", "PathConfig", "build"]
+__all__ = [
+    "PathOptions", "PathParams", "PathState", "BranchStack", "BranchState",
+    "PathConfig", "build", "DEFAULT_BRANCH_STACK", "MAX_BRANCH_STACK",
+]  # fmt: skip
 
 DIRECTION_SAMPLING = ("cosine", "uniform")
 SCORING = ("collision", "terminal")
 MIS = ("none", "balance", "power")
 LIGHT_SELECTION = ("power", "uniform", "area")
+SPLIT_WEIGHTS = ("factor", "count")
+#: continuations a split walk keeps waiting by default, and at most
+DEFAULT_BRANCH_STACK = 16
+MAX_BRANCH_STACK = 256
 
 
 @dataclass(frozen=True)
@@ -75,8 +82,30 @@ class PathOptions:
     #: roulette on the NEE shadow ray (its threshold and floor are traced, in
     #: ``PathParams.shadow``): trace it with probability P(unoccluded contribution)
     shadow_roulette: bool = False
+    #: capacity C of the branch stack of a walk whose policy may split (static; a
+    #: policy with max_factor <= 1 walks without a stack, as if C were 0)
+    branch_stack: int = DEFAULT_BRANCH_STACK
+    #: weight of each continuation of a decision: ``"factor"`` 1/r (unbiased), or
+    #: ``"count"`` 1/n (n the continuations made): biased wherever n may be 0 (a
+    #: roulette survivor weighs 1), kept as a negative control like
+    #: ``roulette_reweighting``
+    split_weights: str = "factor"
 
     def __post_init__(self):
+        if (
+            isinstance(self.branch_stack, bool)
+            or not isinstance(self.branch_stack, int)
+            or not 1 <= self.branch_stack <= MAX_BRANCH_STACK
+        ):
+            raise ValueError(
+                f"branch_stack must be an integer in [1, {MAX_BRANCH_STACK}], "
+                f"got {self.branch_stack!r}"
+            )
+        if self.split_weights not in SPLIT_WEIGHTS:
+            raise ValueError(
+                f"split_weights must be one of {SPLIT_WEIGHTS}, "
+                f"got {self.split_weights!r}"
+            )
         if self.direction_sampling not in DIRECTION_SAMPLING:
             raise ValueError(
                 f"direction_sampling must be one of {DIRECTION_SAMPLING}, "
@@ -111,6 +140,10 @@ class PathOptions:
             parts.append("shadow-rr")
         if not self.roulette_reweighting:
             parts.append("unweighted-rr")
+        if self.split_weights != "factor":
+            parts.append("split-weights-1/n")
+        if self.branch_stack != DEFAULT_BRANCH_STACK:
+            parts.append(f"stack-{self.branch_stack}")
         return "/".join(parts)
 
 
@@ -142,10 +175,10 @@ def _mis_weight(kind: str, pdf_a, pdf_b):
     return jnp.where(total > 0.0, pdf_a / jnp.where(total > 0.0, total, 1.0), 0.0)
 
 
-def _init(key, scene, ray: Ray, params: PathParams) -> PathState:
-    del scene, params
+def _init(options: PathOptions, key, scene, ray: Ray, params: PathParams):
+    del scene
     zero = jnp.zeros(3, jnp.float32)
-    return PathState(
+    state = PathState(
         key=key,
         origin=jnp.asarray(ray.origin, jnp.float32),
         direction=jnp.asarray(ray.direction, jnp.float32),
@@ -154,44 +187,121 @@ def _init(key, scene, ray: Ray, params: PathParams) -> PathState:
         depth=jnp.zeros((), jnp.int32),
         pdf_dir=jnp.zeros((), jnp.float32),
     )
+    if not _splits(params):
+        return state
+    _check_split_options(options, params)
+    return BranchState(
+        state, jnp.zeros((), bool), _empty_stack(options.branch_stack)
+    )
 
 
-def _step(options: PathOptions, state: PathState, scene, params: PathParams):
-    termination.require_single(params.termination, "the path estimator")
+def _splits(params: PathParams) -> bool:
+    """Whether the policy may split (static): the walk then carries a branch stack."""
+    return params.termination.policy.max_factor > 1.0
+
+
+def _emitted(options: PathOptions, ops, scene, state: PathState, hit):
+    """The emission found at x_k by the ray of ``state``, weighted (NEE, MIS)."""
+    k = state.depth
+    beta = state.throughput
+    if not options.nee:
+        return beta * hit.emission
+    if options.mis == "none":
+        return jnp.where(k == 0, 1.0, 0.0) * beta * hit.emission
+    pdf_light = ops.emitter_pdf_area(scene, hit, state.origin, options.light_selection)
+    cos_light = jnp.abs(dot(hit.normal, state.direction))
+    pdf_light_sa = pdf_light * hit.t * hit.t / jnp.maximum(cos_light, 1e-12)
+    w_bsdf = jnp.where(
+        k == 0, 1.0, _mis_weight(options.mis, state.pdf_dir, pdf_light_sa)
+    )
+    return w_bsdf * beta * hit.emission
+
+
+def _direction(options: PathOptions, u, n, albedo):
+    """(wi, solid-angle pdf, BSDF weight f cos / pdf) of a direction sampled at a
+    vertex of normal ``n``."""
+    if options.direction_sampling == "cosine":
+        local = warps.sample_cosine_hemisphere(u[:2])
+        pdf_dir = warps.cosine_hemisphere_pdf(local[2])
+        bsdf_weight = albedo  # (ρ/π) cos / (cos/π)
+    else:
+        local = warps.sample_uniform_hemisphere(u[:2])
+        pdf_dir = warps.uniform_hemisphere_pdf(local[2])
+        bsdf_weight = albedo * (2.0 * local[2])  # (ρ/π) cos · 2π
+    return to_world(local, n), pdf_dir, bsdf_weight
+
+
+def _nee(options, ops, scene, params, key, k, point, n, albedo, beta, rr_weight,
+         survive):  # fmt: skip
+    """Next-event estimation for term k + 1 at x_k: one shadow ray for all the
+    lights.  Returns (the NEE term, with ``beta · rr_weight``; rays it traced)."""
+    light = ops.sample_emitter(
+        scene,
+        streams.uniforms(key, k + 1, 1),
+        point,
+        options.light_selection,
+    )
+    d = light.point - point
+    r2 = dot(d, d)
+    wl = d * jnp.where(r2 > 0.0, 1.0 / jnp.sqrt(jnp.where(r2 > 0.0, r2, 1.0)), 0.0)
+    cos_x = dot(n, wl)
+    cos_y = -dot(light.normal, wl)
+    ok = (
+        survive
+        & (r2 > 0.0)
+        & (cos_x > 0.0)
+        & (cos_y > 0.0)
+        & (light.pdf_area > 0.0)
+    )
+    visible = ops.visible(scene, point, light.point)
+    geometry = cos_x * cos_y / jnp.where(r2 > 0.0, r2, 1.0)
+    pdf_area = jnp.where(light.pdf_area > 0.0, light.pdf_area, 1.0)
+    f = albedo / jnp.pi
+    nee = beta * rr_weight * f * light.emission * (geometry / pdf_area)
+    if options.mis != "none":
+        if options.direction_sampling == "cosine":
+            pdf_bsdf_sa = cos_x / jnp.pi
+        else:
+            pdf_bsdf_sa = jnp.float32(0.5 / jnp.pi)
+        pdf_light_sa = pdf_area * r2 / jnp.maximum(cos_y, 1e-12)
+        nee = nee * _mis_weight(options.mis, pdf_light_sa, pdf_bsdf_sa)
+    if options.shadow_roulette:
+        # trace the shadow ray with probability P(c), c = the unoccluded
+        # contribution; weight a traced one by 1/P (floor > 0: every light with
+        # c > 0 is tested)
+        c = jnp.where(ok, nee, 0.0)
+        shadow = termination.decide(
+            params.shadow,
+            termination.vertex(k, c, light.point, light.normal),
+            streams.uniforms(key, k + 1, 2)[0],
+        )
+        p_trace = shadow.factor
+        traced = ok & (shadow.count > 0)
+        if options.roulette_reweighting:
+            nee = nee / jnp.where(traced, p_trace, 1.0)
+        nee = jnp.where(traced & visible, 1.0, 0.0) * nee
+        return nee, traced.astype(jnp.int32)
+    nee = jnp.where(ok & visible, 1.0, 0.0) * nee
+    # a shadow ray is traced only where it can matter (as PBRT does): the light
+    # faces the point, the point faces the light, the pdf is positive
+    return nee, ok.astype(jnp.int32)
+
+
+def _step(options: PathOptions, state, scene, params: PathParams):
+    if _splits(params):
+        return _branch_step(options, state, scene, params)
     ops = base.ops(scene)
     hit = ops.intersect(scene, Ray(state.origin, state.direction))
     k = state.depth
     beta = state.throughput
 
     # --- emission found at x_k -----------------------------------------------------
-    if not options.nee:
-        emitted = beta * hit.emission
-    elif options.mis == "none":
-        emitted = jnp.where(k == 0, 1.0, 0.0) * beta * hit.emission
-    else:
-        pdf_light = ops.emitter_pdf_area(
-            scene, hit, state.origin, options.light_selection
-        )
-        cos_light = jnp.abs(dot(hit.normal, state.direction))
-        pdf_light_sa = pdf_light * hit.t * hit.t / jnp.maximum(cos_light, 1e-12)
-        w_bsdf = jnp.where(
-            k == 0, 1.0, _mis_weight(options.mis, state.pdf_dir, pdf_light_sa)
-        )
-        emitted = w_bsdf * beta * hit.emission
-    term = emitted + state.nee
+    term = _emitted(options, ops, scene, state, hit) + state.nee
 
     # --- sample a direction at x_k (solid-angle pdf) ---------------------------------
     u = streams.uniforms(state.key, k + 1, 0)
     n = hit.normal
-    if options.direction_sampling == "cosine":
-        local = warps.sample_cosine_hemisphere(u[:2])
-        pdf_dir = warps.cosine_hemisphere_pdf(local[2])
-        bsdf_weight = hit.albedo  # (ρ/π) cos / (cos/π)
-    else:
-        local = warps.sample_uniform_hemisphere(u[:2])
-        pdf_dir = warps.uniform_hemisphere_pdf(local[2])
-        bsdf_weight = hit.albedo * (2.0 * local[2])  # (ρ/π) cos · 2π
-    wi = to_world(local, n)
+    wi, pdf_dir, bsdf_weight = _direction(options, u, n, hit.albedo)
     beta_next = beta * bsdf_weight
 
     # --- termination: compute term k + 1 or stop -------------------------------------
@@ -200,6 +310,8 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
     )
     rr_weight, p = decision.weight, decision.factor
     survive = (decision.count > 0) & hit.valid
+    if options.split_weights == "count":
+        rr_weight = jnp.where(survive, 1.0, 0.0).astype(jnp.float32)
     if not options.roulette_reweighting:
         rr_weight = jnp.ones_like(rr_weight)
     if options.scoring == "collision":
@@ -214,57 +326,11 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
     # --- next-event estimation for term k + 1: one shadow ray for all the lights ----
     rays = jnp.ones((), jnp.int32)
     if options.nee:
-        light = ops.sample_emitter(
-            scene,
-            streams.uniforms(state.key, k + 1, 1),
-            hit.point,
-            options.light_selection,
-        )
-        d = light.point - hit.point
-        r2 = dot(d, d)
-        wl = d * jnp.where(r2 > 0.0, 1.0 / jnp.sqrt(jnp.where(r2 > 0.0, r2, 1.0)), 0.0)
-        cos_x = dot(n, wl)
-        cos_y = -dot(light.normal, wl)
-        ok = (
-            survive
-            & (r2 > 0.0)
-            & (cos_x > 0.0)
-            & (cos_y > 0.0)
-            & (light.pdf_area > 0.0)
-        )
-        visible = ops.visible(scene, hit.point, light.point)
-        geometry = cos_x * cos_y / jnp.where(r2 > 0.0, r2, 1.0)
-        pdf_area = jnp.where(light.pdf_area > 0.0, light.pdf_area, 1.0)
-        f = hit.albedo / jnp.pi
-        nee = beta * rr_weight * f * light.emission * (geometry / pdf_area)
-        if options.mis != "none":
-            if options.direction_sampling == "cosine":
-                pdf_bsdf_sa = cos_x / jnp.pi
-            else:
-                pdf_bsdf_sa = jnp.float32(0.5 / jnp.pi)
-            pdf_light_sa = pdf_area * r2 / jnp.maximum(cos_y, 1e-12)
-            nee = nee * _mis_weight(options.mis, pdf_light_sa, pdf_bsdf_sa)
-        if options.shadow_roulette:
-            # trace the shadow ray with probability P(c), c = the unoccluded
-            # contribution; weight a traced one by 1/P (floor > 0: every light with
-            # c > 0 is tested)
-            c = jnp.where(ok, nee, 0.0)
-            shadow = termination.decide(
-                params.shadow,
-                termination.vertex(k, c, light.point, light.normal),
-                streams.uniforms(state.key, k + 1, 2)[0],
-            )
-            p_trace = shadow.factor
-            traced = ok & (shadow.count > 0)
-            if options.roulette_reweighting:
-                nee = nee / jnp.where(traced, p_trace, 1.0)
-            nee = jnp.where(traced & visible, 1.0, 0.0) * nee
-            rays = rays + traced.astype(jnp.int32)
-        else:
-            nee = jnp.where(ok & visible, 1.0, 0.0) * nee
-            # a shadow ray is traced only where it can matter (as PBRT does): the
-            # light faces the point, the point faces the light, the pdf is positive
-            rays = rays + ok.astype(jnp.int32)
+        nee, shadow_rays = _nee(
+            options, ops, scene, params, state.key, k, hit.point, n, hit.albedo,
+            beta, rr_weight, survive,
+        )  # fmt: skip
+        rays = rays + shadow_rays
     else:
         nee = jnp.zeros(3, jnp.float32)
 
@@ -287,6 +353,159 @@ def _step(options: PathOptions, state: PathState, scene, params: PathParams):
     return new_state, output
 
 
+# --- splitting: the branch stack ---------------------------------------------------
+
+
+class BranchStack(NamedTuple):
+    """Continuations waiting to be walked, last in first out (capacity C).
+
+    An entry is a vertex x_k where the walk split and one continuation j >= 1 of it:
+    what the walk needs to resume there (sample continuation j's direction and its
+    NEE from its own address, then trace).  Entries [0, size) are live.
+    """
+
+    point: jnp.ndarray  # [C, 3] x_k
+    normal: jnp.ndarray  # [C, 3]
+    albedo: jnp.ndarray  # [C, 3]
+    throughput: jnp.ndarray  # [C, 3] path throughput at x_k times the split's 1/r
+    depth: jnp.ndarray  # int32 [C] k
+    seed: jnp.ndarray  # uint32 [C] the seed word of the split branch's address
+    branch: jnp.ndarray  # uint32 [C] j: the address is branch_key(key, k, j)
+    size: jnp.ndarray  # int32 []
+
+
+class BranchState(NamedTuple):
+    """The walk of a sample under a policy that may split.
+
+    ``path`` is the branch being walked.  With ``resume`` the step does not trace
+    ``path``'s ray: it resumes the continuation at ``stack[stack.size]`` (popped at the
+    end of the previous step, still in place).
+    """
+
+    path: PathState
+    resume: jnp.ndarray  # bool []
+    stack: BranchStack
+
+
+def _empty_stack(capacity: int) -> BranchStack:
+    z3 = jnp.zeros((capacity, 3), jnp.float32)
+    zi = jnp.zeros((capacity,), jnp.int32)
+    zu = jnp.zeros((capacity,), jnp.uint32)
+    return BranchStack(z3, z3, z3, z3, zi, zu, zu, jnp.zeros((), jnp.int32))
+
+
+def _check_split_options(options: PathOptions, params: PathParams) -> None:
+    if options.scoring != "collision":
+        raise ValueError(
+            f"scoring = {options.scoring!r} scores a term where the walk ends, which "
+            f"a split walk does not define: policy {params.termination.policy.name!r} "
+            "may split; use scoring = 'collision'"
+        )
+
+
+def _branch_step(options: PathOptions, state: BranchState, scene, params: PathParams):
+    """One step of a walk that may split: trace the current branch's ray (or resume
+    a stacked continuation), score, and decide how many continuations to make."""
+    _check_split_options(options, params)
+    ops = base.ops(scene)
+    s, stack, resume = state.path, state.stack, state.resume
+    capacity = stack.depth.shape[0]
+    hit = ops.intersect(scene, Ray(s.origin, s.direction))
+
+    # --- the vertex of this step: the hit, or the continuation resumed -------------
+    i = jnp.clip(stack.size, 0, capacity - 1)
+    top_key = streams.branch_key(
+        s.key._replace(seed=stack.seed[i]), stack.depth[i], stack.branch[i]
+    )
+    key = streams.SampleKey(
+        *(jnp.where(resume, a, b) for a, b in zip(top_key, s.key, strict=True))
+    )
+    k = jnp.where(resume, stack.depth[i], s.depth)
+    point = jnp.where(resume, stack.point[i], hit.point)
+    n = jnp.where(resume, stack.normal[i], hit.normal)
+    albedo = jnp.where(resume, stack.albedo[i], hit.albedo)
+    beta = jnp.where(resume, stack.throughput[i], s.throughput)
+    valid = resume | hit.valid
+    # a resumed vertex's own term was scored by the branch that found it
+    term = jnp.where(resume, 0.0, _emitted(options, ops, scene, s, hit) + s.nee)
+
+    # --- sample this continuation's direction (its own address) -------------------
+    u = streams.uniforms(key, k + 1, 0)
+    wi, pdf_dir, bsdf_weight = _direction(options, u, n, albedo)
+    beta_next = beta * bsdf_weight
+
+    # --- continuations of a fresh vertex: at most the free slots + 1 ----------------
+    # The policy sees the expected BSDF weight (albedo; the sampled one with cosine
+    # sampling), not this continuation's: the count must not depend on the direction
+    # of one continuation, or the others would be weighted by it (a bias).
+    decision = termination.decide(
+        params.termination,
+        termination.vertex(k, beta * albedo, point, n),
+        u[2],
+        limit=(capacity - stack.size + 1).astype(jnp.float32),
+    )
+    count, weight, r = decision.count, decision.weight, decision.factor
+    if options.split_weights == "count":
+        weight = jnp.where(count > 0, 1.0 / jnp.maximum(count, 1), 0.0)
+        weight = weight.astype(jnp.float32)
+    if not options.roulette_reweighting:
+        weight = jnp.ones_like(weight)
+    count = jnp.where(resume, 1, count)
+    weight = jnp.where(resume, 1.0, weight)  # a resumed entry carries its weight
+    survive = (count > 0) & valid
+
+    # --- next-event estimation for term k + 1 of this continuation ------------------
+    rays = jnp.where(resume, 0, 1).astype(jnp.int32)
+    if options.nee:
+        nee, shadow_rays = _nee(
+            options, ops, scene, params, key, k, point, n, albedo, beta, weight,
+            survive,
+        )  # fmt: skip
+        rays = rays + shadow_rays
+    else:
+        nee = jnp.zeros(3, jnp.float32)
+
+    # --- push continuations 1 … count - 1 ------------------------------------------
+    pushes = jnp.where(survive & ~resume, count - 1, 0)
+    j = jnp.arange(capacity, dtype=jnp.int32) - stack.size + 1
+    write = (j >= 1) & (j <= pushes)
+
+    def put(new, old):
+        mask = write.reshape(write.shape + (1,) * (jnp.ndim(old) - 1))
+        return jnp.where(mask, new, old)
+
+    size = stack.size + pushes
+    # --- end of a branch: pop the next continuation, or end the sample -------------
+    pop = ~survive & (size > 0)
+    stack = BranchStack(
+        point=put(point, stack.point),
+        normal=put(n, stack.normal),
+        albedo=put(albedo, stack.albedo),
+        throughput=put(beta * weight, stack.throughput),
+        depth=put(k, stack.depth),
+        seed=put(key.seed, stack.seed),
+        branch=put(j.astype(jnp.uint32), stack.branch),
+        size=jnp.where(pop, size - 1, size),
+    )
+    path_state = PathState(
+        key=key,
+        origin=ops.spawn(scene, point, n, wi),
+        direction=wi,
+        throughput=beta_next * weight,
+        nee=nee,
+        depth=k + 1,
+        pdf_dir=pdf_dir,
+    )
+    output = StepOutput(
+        contribution=term,
+        depth=k,
+        rays=rays,
+        done=~survive & ~pop,
+        terminated_by_rr=hit.valid & ~resume & ~survive & (r > 0.0),
+    )
+    return BranchState(path_state, pop, stack), output
+
+
 @functools.cache
 def build(options: PathOptions = PathOptions()) -> Estimator:
     """The path estimator for ``options`` (memoised: equal options, same functions).
@@ -296,7 +515,7 @@ def build(options: PathOptions = PathOptions()) -> Estimator:
     return Estimator(
         name=options.label,
         options=options,
-        init=_init,
+        init=functools.partial(_init, options),
         step=functools.partial(_step, options),
     )
 

@@ -11,15 +11,21 @@ module                    constructor            config ``termination = ...``
 :mod:`.roulette`          ``RussianRoulette``    ``"roulette"`` (``q``, ``start_depth``)
 :mod:`.throughput`        ``ThroughputRoulette`` ``"throughput"`` (``start_depth``,
                                                  ``max_survival``)
+:mod:`.split`             ``Split``              ``"split"`` (``factor``,
+                                                 ``start_depth``, ``max_depth``)
+:mod:`.split`             ``PerDepth``           ``"per-depth"`` (``factors``)
 :mod:`.shadow`            ``shadow_roulette``    path estimator's ``shadow_roulette``
 ========================  =====================  =================================
+
+``split`` and ``per-depth`` may split (factor r > 1): only the path estimator, which
+has a branch stack, takes them.
 
 Because a policy's params are traced, a sweep over q, N0, N or a cap reuses one
 compiled program per policy.  Writing a new one: see "Extending mcrender" in the
 README (one module of your own, registered through an entry point).
 """
 
-from mcrender.termination import base, fixed, roulette, shadow, throughput
+from mcrender.termination import base, fixed, roulette, shadow, split, throughput
 from mcrender.termination.base import (
     Decision,
     PolicyConfig,
@@ -41,19 +47,27 @@ from mcrender.termination.shadow import (
     shadow_probability,
     shadow_roulette,
 )
+from mcrender.termination.split import PerDepth, PerDepthConfig, Split, SplitConfig
 from mcrender.termination.throughput import ThroughputConfig, ThroughputRoulette
 
 __all__ = [
-    "base", "fixed", "roulette", "shadow", "throughput",
+    "base", "fixed", "roulette", "shadow", "split", "throughput",
     "Decision", "PolicyConfig", "Termination", "TerminationPolicy", "Vertex",
     "bind", "decide", "describe", "require_single", "survival_probability", "vertex",
     "FixedDepth", "FixedDepthConfig", "RussianRoulette", "RouletteConfig",
     "ThroughputRoulette", "ThroughputConfig", "shadow_roulette",
     "shadow_probability", "NO_SHADOW_ROULETTE", "ShadowRouletteConfig",
+    "Split", "SplitConfig", "PerDepth", "PerDepthConfig",
     "BUILTIN",
 ]  # fmt: skip
 
 #: The package's own policies, by registered name (mcrender.plugins adds the entry
 #: points'); shadow-ray roulette is a setting of the path estimator, not a
 #: ``termination = ...`` choice.
-BUILTIN = {c.name: c for c in (FixedDepthConfig, RouletteConfig, ThroughputConfig)}
+BUILTIN = {
+    c.name: c
+    for c in (
+        FixedDepthConfig, RouletteConfig, ThroughputConfig, SplitConfig,
+        PerDepthConfig,
+    )
+}  # fmt: skip

@@ -138,14 +138,21 @@ def survival_probability(termination: Termination, throughput, depth, point=None
     ).astype(jnp.float32)
 
 
-def decide(termination: Termination, v: Vertex, u) -> Decision:
+def decide(termination: Termination, v: Vertex, u, limit=None) -> Decision:
     """The continuations at vertex ``v`` from one uniform ``u`` in [0, 1).
 
     ``count = floor(r) + [u < r - floor(r)]`` so E[count] = r, and each continuation
     weighs 1/r: E[count · weight] = 1 wherever r > 0.  For a policy with
     ``max_factor <= 1`` this is ``count = [u < r]``.
+
+    ``limit`` (traced, >= 1), when given, caps the factor: r' = min(r, limit), and the
+    decision is drawn for r' (weight 1/r').  A walk whose branch stack has ``free``
+    slots left passes ``free + 1``: then count <= free + 1 and E[count · weight] is
+    still 1, so bounding the stack this way is unbiased (only the variance changes).
     """
     r = jnp.asarray(termination.policy.factor(termination.params, v), jnp.float32)
+    if limit is not None and termination.policy.max_factor > 1.0:
+        r = jnp.minimum(r, jnp.asarray(limit, jnp.float32))
     if termination.policy.max_factor <= 1.0:
         count = (u < r).astype(jnp.int32)
     else:
@@ -161,7 +168,8 @@ def require_single(termination: Termination, walk: str) -> None:
         raise ValueError(
             f"{walk} makes at most one continuation per vertex; policy "
             f"{termination.policy.name!r} may split (max_factor "
-            f"{termination.policy.max_factor:g})"
+            f"{termination.policy.max_factor:g}); the path estimator has a branch "
+            "stack and supports it"
         )
 
 

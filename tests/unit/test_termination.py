@@ -166,9 +166,17 @@ def test_walks_without_a_branch_stack_refuse_a_splitting_policy() -> None:
 
     policy = T.bind(SPLIT, _SplitParams(jnp.float32(1.5)))
     ray = Ray(np.zeros(3, np.float32), np.array([0, 0, 1], np.float32))
+    from mcrender.estimators import area
+
+    scene = analytic.furnace_sphere(1.0, 0.5)
+    params = area.AreaParams(policy, jnp.float32(0.5), jnp.float32(0.5))
     with pytest.raises(ValueError, match="may split"):
-        scene = analytic.furnace_sphere(1.0, 0.5)
-        harness.samples(path.build(), scene, ray, path.PathParams(policy), 4)
+        harness.samples(area.build(), scene, ray, params, 4)
+    # the path estimator has a branch stack: it takes a splitting policy (one whose
+    # walks end: T.Split refuses this test policy's r = 1.5 at every depth)
+    split = path.PathParams(T.PerDepth([1.5, 0.5]))
+    est, _ = harness.samples(path.build(), scene, ray, split, 4)
+    assert np.all(np.isfinite(np.asarray(est)))
 
 
 def test_describe() -> None:
