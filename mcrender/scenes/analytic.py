@@ -380,6 +380,29 @@ def estimator_moments(
     (constant p) the second moment solves M2 = c + κρ²/p M2: it is finite iff
     κ ρ² < p — for the furnace with cosine sampling, the DESIGN's s > ρ².
 
+    Splitting (collision scoring).  ``survival`` may hold factors r_k > 1: the walk
+    makes n_k = floor(r_k) or floor(r_k) + 1 continuations (E[n] = r), each weighted
+    1/r, each with its own direction (and NEE sample), independent given the vertex
+    (on the spheres each next vertex is independent of the past, as above).  With
+    Y_j = m_j V_{k+1}^{(j)} iid,
+
+        V_k = e_k + (1/r) Σ_{j < n} Y_j,
+        E[V_k]  = ē + ρ E[V_{k+1}]                                (r does not matter)
+        E[V_k²] = E[e²] + 2 ē ρ E[V_{k+1}] + (κρ²/r) E[V_{k+1}²]
+                  + c(r) ρ² E[V_{k+1}]²,    c(r) = E[n(n-1)]/r² = w(2r - w - 1)/r²,
+
+    w = floor(r) (c = 0 for r <= 1: the roulette recursion); with NEE the same holds
+    for Z_j = ν + m_j U_{k+1}^{(j)}: E[U_k²] = E[Z²]/r + c(r) E[Z]².  Cost: every
+    continuation finds a vertex (the spheres are closed), so the expected number of
+    vertices at depth k is N_k = r_0 … r_{k-1} (a branching process) and the
+    bounces are Σ_{k>=1} N_k, rays 1 + bounces (x 2 with NEE: one shadow ray per
+    continuation).  Where the closed forms are finite: the mean always (ρ < 1); the
+    cost iff the tail factor r_t < 1 (so a constant r >= 1 from N0 on costs
+    infinitely: refused here, and by the policies); the second moment iff also
+    r_t > κ ρ².  With a constant r from N0 (no truncation), for example,
+    bounces = N0 + r/(1 - r) and the variance is finite iff κρ² < r < 1.  Terminal
+    scoring is not defined for a split walk (refused).
+
     Returns:
         :class:`EstimatorMoments` (luminance of the RGB scene values).
 
@@ -398,8 +421,10 @@ def estimator_moments(
         )
     kappa = 1.0 if direction_sampling == "cosine" else 4.0 / 3.0
     p = np.asarray(survival, np.float64)
-    if p.ndim != 1 or p.size < 1 or np.any((p < 0) | (p > 1)):
-        raise ValueError("survival must be a 1-D array of probabilities")
+    if p.ndim != 1 or p.size < 1 or np.any(~np.isfinite(p) | (p < 0)):
+        raise ValueError("survival must be a 1-D array of factors >= 0")
+    if scoring != "collision" and np.any(p > 1):
+        raise ValueError("terminal scoring has no closed form for a split walk")
     e_mean, e_sq = a * le, a * le * le  # emission met at a vertex k >= 1
     e0 = le if in_cap else 0.0
     nu = rho * a * le  # the NEE estimate, the same everywhere
@@ -411,6 +436,11 @@ def estimator_moments(
             return 1.0, 1.0, 1.0 if pk >= 1.0 else 0.0
         return 1.0, 1.0 / (1.0 - pk), 0.0
 
+    def pairs(pk):
+        # c(r) = E[n(n-1)] / r²: the correlation of two continuations of one split
+        whole = math.floor(pk)
+        return whole * (2.0 * pk - whole - 1.0) / (pk * pk) if pk > 1.0 else 0.0
+
     def step(pk, nxt1, nxt2, first: bool):
         """Moments at vertex k from those at k+1 (units: see the docstring)."""
         alive = pk > 0.0
@@ -418,10 +448,19 @@ def estimator_moments(
         ea, eb = (e0, e0 * e0) if first else (e_mean, e_sq)
         if scoring == "collision" and not nee:
             r1 = ea + (m1 * nxt1 if alive else 0.0)
-            r2 = eb + (2 * ea * m1 * nxt1 + m2 * d2 * nxt2 if alive else 0.0)
+            r2 = eb + (
+                2 * ea * m1 * nxt1 + m2 * d2 * nxt2 + pairs(pk) * (m1 * nxt1) ** 2
+                if alive
+                else 0.0
+            )
         elif scoring == "collision":
             r1 = (nu + m1 * nxt1) if alive else 0.0
-            r2 = d2 * (nu * nu + 2 * nu * m1 * nxt1 + m2 * nxt2) if alive else 0.0
+            r2 = (
+                d2 * (nu * nu + 2 * nu * m1 * nxt1 + m2 * nxt2)
+                + pairs(pk) * (nu + m1 * nxt1) ** 2
+                if alive
+                else 0.0
+            )
         elif not nee:
             k1, k2, kd = keep_moments(pk)
             r1 = ea + (m1 * nxt1 if alive else 0.0)
@@ -467,7 +506,10 @@ def estimator_moments(
     tail_p = p[-1]
     extra = survive_all[-1] * tail_p / (1.0 - tail_p) if 0.0 < tail_p < 1.0 else 0.0
     if tail_p >= 1.0:
-        raise ValueError("the walk never ends: the survival sequence must end below 1")
+        raise ValueError(
+            "the walk never ends (expected cost infinite): the survival sequence "
+            "must end below 1"
+        )
     bounces = float(survive_all.sum() + extra)
     rays = 1.0 + bounces * (2.0 if nee else 1.0)
     return EstimatorMoments(
