@@ -28,6 +28,24 @@ Scoring variants:
 Emission reached by a BSDF-sampled ray is never counted on top of NEE unless MIS
 weights the two (balance or power heuristic, Veach 1997).
 
+Splitting.  Under a policy whose static ``max_factor`` is > 1 (factor r > 1: n =
+floor(r) or floor(r) + 1 continuations, each weighted 1/r) the walk carries a LIFO
+:class:`BranchStack` of capacity C = ``PathOptions.branch_stack`` (default 16, at most
+256); under every other policy it is the walk above, compiled and computed exactly as
+before.  At a split vertex x_k continuation 0 goes on at once (the parent's address)
+and continuations 1 … n-1 are pushed as (x_k, its normal and albedo, throughput · 1/r,
+k, address); a step traces one ray of the current branch, or resumes the top entry
+(direction and NEE sampled from continuation j's own address
+``streams.branch_key(key, k, j)``: a split path replays); the sample is ``done`` when a
+branch ends with the stack empty, and its contribution, rays (one per vertex, one per
+shadow ray) and cost are summed over its branches by the harness.  The policy sees the
+expected BSDF weight (throughput · albedo) so that n does not depend on one
+continuation's sampled direction.  Bound: with ``free`` slots left the factor is cut
+to r' = min(r, free + 1) and each continuation weighs 1/r': E[n · 1/r'] = 1, still
+unbiased (a full stack turns splits into plain continuations).  Terminal scoring is
+refused with a splitting policy.  ``split_weights = "count"`` (1/n) is the negative
+control.
+
 References:
     J. Kajiya. The Rendering Equation. SIGGRAPH 1986.
     E. Veach. Robust Monte Carlo Methods for Light Transport Simulation. 1997, ch. 9.
