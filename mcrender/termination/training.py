@@ -8,7 +8,11 @@ adjoint-driven policies are classic throughput roulette), records at each of the
 first ``vertices`` vertices of every walk (cell, radiance beyond the vertex per unit
 throughput F, rays beyond c; :mod:`.cache`) and adds the records to the cache's
 sums; the query statistics (I, V, C) are the count-weighted mean of the estimates of
-every pass, and the variance and cost of the last pass (they depend on the policy).
+every pass, and V and C those of the pass of best measured efficiency 1/(V C).
+(Not the last pass's: the training walks do not split, so under a policy that
+would split their variance overstates the render's, and feeding it back lowers r,
+which raises the variance again: a runaway, measured on the skylight room with a
+4 x 4 image, V 1.1 -> 47 and rays 4.3 -> 1.2 per sample in six passes.)
 
 The recording walk (:func:`record`) mirrors the path estimator
 (:mod:`mcrender.estimators.path`, which this floor may not import) for cosine or
@@ -331,6 +335,7 @@ def train(
     spp = max(2, math.ceil(samples / n_queries))
     cache = cache_lib.empty(scene, resolution, depth_bins, min_count)
     sum_estimate, n_estimate = 0.0, 0
+    best = (math.inf, 1.0)  # (V, C) of the most efficient pass so far
     history = []
     for i in range(iterations):
         t0 = time.perf_counter()
@@ -346,9 +351,9 @@ def train(
         n_estimate += rec.estimate.size
         variance = _query_stats(rec.estimate, n_queries, spp)
         rays_mean = float(np.mean(rec.rays, dtype=np.float64))
-        cache = cache_lib.with_query_stats(
-            cache, sum_estimate / n_estimate, variance, rays_mean
-        )
+        if variance > 0.0 and variance * rays_mean < best[0] * best[1]:
+            best = (variance, rays_mean)
+        cache = cache_lib.with_query_stats(cache, sum_estimate / n_estimate, *best)
         history.append({
             "mean": float(np.mean(rec.estimate, dtype=np.float64)),
             "variance": variance,
