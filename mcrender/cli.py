@@ -450,7 +450,11 @@ def _render(args) -> int:
         _check_resolution(cam, f"{args.scene}: the camera's resolution")
     if getattr(settings, "nee", False) and not bool(loaded.scene.light_pmf.sum() > 0):
         raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
-    estimator, params = settings.build(policy.build())
+    from mcrender import termination
+
+    trained = policy.trained(settings, loaded.scene, cam, args.seed)
+    estimator, params = settings.build(trained)
+    described = termination.describe(trained)
     label = " ".join(filter(None, [settings.label, sampler.label]))
 
     from tqdm import tqdm
@@ -483,7 +487,7 @@ def _render(args) -> int:
         "seed": int(args.seed),
         "estimator": label,
         "estimator_settings": settings.to_table(),
-        "termination": policy.describe(),
+        "termination": described,
         "sampler": sampler.name,
         "sampler_settings": schema.to_table(sampler),
         "seconds": float(image.seconds),
@@ -494,7 +498,7 @@ def _render(args) -> int:
     mean = image.rgb.reshape(-1, 3).mean(axis=0)
     print(
         f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {label}, "
-        f"{policy.describe()}"
+        f"{described}"
     )
     print(
         f"  {image.seconds:.2f} s (+{image.compile_seconds:.1f} s compile), "

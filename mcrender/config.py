@@ -142,6 +142,13 @@ class EstimatorEntry:
         """(estimator walk, traced params) for this configuration."""
         return self.estimator.build(self.policy.build())
 
+    def build_for(self, scene, rays, seed: int, record_depth: int = 8):
+        """:meth:`build` for a run on ``scene`` with query ``rays`` (a Ray, or the
+        image's Camera): a learned policy trains on them first
+        (:meth:`~mcrender.termination.PolicyConfig.trained`)."""
+        policy = self.policy.trained(self.estimator, scene, rays, seed, record_depth)
+        return self.estimator.build(policy)
+
     @property
     def label(self) -> str:
         return " ".join(

@@ -165,8 +165,8 @@ def run_experiment(
             reference = _luminance(analytic.radiance(scene, in_cap))
             ref_terms = analytic.terms(scene, cfg.record_depth, in_cap)
         for i, entry in enumerate(cfg.estimators):
-            estimator, params = entry.build()
             seed = (cfg.seed + i) % 2**32 if independent_streams else cfg.seed
+            estimator, params = entry.build_for(scene, query, seed, cfg.record_depth)
             replicates = entry.sampler.replicates
             result = harness.run(
                 estimator,
@@ -235,7 +235,9 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
     cam = _camera(cfg, scene_cfg, loaded)
     spp = scene_cfg.spp or cfg.samples
     for entry in cfg.estimators:
-        estimator, params = entry.build()
+        estimator, params = entry.build_for(
+            loaded.scene, cam, cfg.seed, cfg.record_depth
+        )
         image = render(
             estimator,
             loaded.scene,

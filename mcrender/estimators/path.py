@@ -58,6 +58,7 @@ import functools
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -433,11 +434,9 @@ def _branch_step(options: PathOptions, state: BranchState, scene, params: PathPa
     # --- the vertex of this step: the hit, or the continuation resumed -------------
     i = jnp.clip(stack.size, 0, capacity - 1)
     top_key = streams.branch_key(
-        s.key._replace(seed=stack.seed[i]), stack.depth[i], stack.branch[i]
+        dataclasses.replace(s.key, seed=stack.seed[i]), stack.depth[i], stack.branch[i]
     )
-    key = streams.SampleKey(
-        *(jnp.where(resume, a, b) for a, b in zip(top_key, s.key, strict=True))
-    )
+    key = jax.tree.map(lambda a, b: jnp.where(resume, a, b), top_key, s.key)
     k = jnp.where(resume, stack.depth[i], s.depth)
     point = jnp.where(resume, stack.point[i], hit.point)
     n = jnp.where(resume, stack.normal[i], hit.normal)

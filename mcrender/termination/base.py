@@ -259,6 +259,16 @@ class PolicyConfig(abc.ABC):
     def describe(self) -> str:
         return describe(self.build())
 
+    def trained(
+        self, estimator_settings, scene, rays, seed: int, record_depth: int = 8,
+        on_progress=None,
+    ) -> Termination:  # fmt: skip
+        """The traced policy for a run on ``scene`` with query ``rays`` (a Ray or
+        the image's Camera): :meth:`build` here; a learned policy (EARS, ADRRS)
+        trains its cache first, at addresses disjoint from the run's."""
+        del estimator_settings, scene, rays, seed, record_depth, on_progress
+        return self.build()
+
     @classmethod
     def keys(cls, prefix: str = "") -> set[str]:
         """The config keys this policy owns (in an ``[[estimators]]`` entry)."""
