@@ -224,9 +224,16 @@ def test_every_unbiased_builtin_policy_ends_its_walks_by_roulette(name):
         "throughput": dict(),
         "split": dict(factor=0.8),
         "per-depth": dict(factors="2,0.7"),
+        "ears": dict(),  # untrained: throughput roulette (no closed-form sequence)
+        "adrrs": dict(),
     }[name]
     cfg = T.BUILTIN[name](**settings)
     p = cfg.survival(0.5, True)
+    if p is None:  # a learned policy: its factor at a deep furnace vertex
+        beta = np.full(3, 0.5**40, np.float32)
+        r = float(T.survival_probability(cfg.build(), beta, 40))
+        assert 0.0 < r < 1.0
+        return
     assert p[-1] < 1.0
     if cfg.unbiased:
         assert np.all(p > 0.0)
