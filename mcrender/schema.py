@@ -30,6 +30,7 @@ from dataclasses import MISSING, dataclass
 from mcrender.limits import MAX_DEPTH  # the depth bound of every walk
 
 __all__ = [
+    "PluginSettings",
     "MAX_DEPTH",
     "ConfigError",
     "SettingError",
@@ -48,7 +49,6 @@ __all__ = [
     "kind_of",
     "printable",
 ]
-
 
 
 class ConfigError(ValueError):
@@ -275,7 +275,6 @@ def is_required(f: dataclasses.Field) -> bool:
     return f.default is MISSING and f.default_factory is MISSING
 
 
-
 def check(cls, **values):
     """An instance of settings class ``cls`` from keyword values, each validated by
     its domain (ValueError names the field): the library constructors' check."""
@@ -401,3 +400,30 @@ def from_arguments(cls, args, prefix: str = "", defaults: Mapping | None = None)
 def argument_names(cls, prefix: str = "") -> set[str]:
     """The ``argparse`` destinations of settings class ``cls``."""
     return {(prefix + f.name).replace("-", "_") for f in settings_fields(cls)}
+
+
+class PluginSettings:
+    """The config and command-line hooks of a plugin's settings dataclass (a
+    termination policy, a sampler): its keys, one flag per setting, and parsing
+    from flags, all from the :func:`setting` declarations."""
+
+    @classmethod
+    def keys(cls, prefix: str = "") -> set[str]:
+        """The config keys these settings own (in an ``[[estimators]]`` entry)."""
+        return config_keys(cls, prefix)
+
+    @classmethod
+    def add_arguments(cls, parser, seen: set[str], defaults=None) -> None:
+        add_arguments(parser, cls, defaults=defaults, seen=seen)
+
+    @classmethod
+    def from_arguments(cls, args, defaults=None):
+        """The settings from parsed flags; of ``defaults`` only this class's own
+        settings are used."""
+        names = {f.name for f in settings_fields(cls)}
+        own = {k: v for k, v in (defaults or {}).items() if k in names}
+        return from_arguments(cls, args, defaults=own)
+
+    @classmethod
+    def argument_names(cls) -> set[str]:
+        return argument_names(cls)

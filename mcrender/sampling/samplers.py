@@ -42,11 +42,18 @@ MAX_REPLICATES = 1 << 16
 #: gives a t interval only 1.08x wider than the normal one (t_{0.975, 15} = 2.13).
 DEFAULT_REPLICATES = 16
 
-_RANDOMISED = schema.Integer(2, MAX_REPLICATES)
+
+def _randomised_replicates():
+    """The ``replicates`` setting of a low-discrepancy sampler (R >= 2)."""
+    return schema.setting(
+        schema.Integer(2, MAX_REPLICATES),
+        "independent randomisations (R; N = samples / R each)",
+        default=DEFAULT_REPLICATES,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
-class SamplerConfig(abc.ABC):
+class SamplerConfig(schema.PluginSettings, abc.ABC):
     """Host side of a stream: its settings, label and result columns."""
 
     #: registered name (the config's ``sampler = ...``)
@@ -86,22 +93,6 @@ class SamplerConfig(abc.ABC):
             )
         return None
 
-    @classmethod
-    def keys(cls, prefix: str = "") -> set[str]:
-        return schema.config_keys(cls, prefix)
-
-    @classmethod
-    def add_arguments(cls, parser, seen: set[str], defaults=None) -> None:
-        schema.add_arguments(parser, cls, defaults=defaults, seen=seen)
-
-    @classmethod
-    def from_arguments(cls, args, defaults=None):
-        return schema.from_arguments(cls, args, defaults=defaults)
-
-    @classmethod
-    def argument_names(cls) -> set[str]:
-        return schema.argument_names(cls)
-
 
 @dataclasses.dataclass(frozen=True)
 class IndependentConfig(SamplerConfig):
@@ -134,10 +125,7 @@ class StratifiedConfig(SamplerConfig):
     name = "stratified"
     summary = "correlated multi-jittered strata of each randomisation's N points"
 
-    replicates: int = schema.setting(
-        _RANDOMISED, "independent randomisations (R; N = samples / R each)",
-        default=DEFAULT_REPLICATES,
-    )  # fmt: skip
+    replicates: int = _randomised_replicates()
 
     def build(self) -> streams.Stream:
         return sequences.Stratified()
@@ -148,10 +136,7 @@ class SobolConfig(SamplerConfig):
     name = "sobol"
     summary = "padded Sobol points, Owen-scrambled (or xor-shifted; none: a control)"
 
-    replicates: int = schema.setting(
-        _RANDOMISED, "independent randomisations (R; N = samples / R each)",
-        default=DEFAULT_REPLICATES,
-    )  # fmt: skip
+    replicates: int = _randomised_replicates()
     scramble: str = schema.setting(
         schema.Choice(sequences.SCRAMBLES),
         "owen (nested uniform), xor (digital shift), none (biased negative control)",

@@ -193,7 +193,7 @@ def concrete(value):
 
 
 @dataclasses.dataclass(frozen=True)
-class PolicyConfig(abc.ABC):
+class PolicyConfig(schema.PluginSettings, abc.ABC):
     """Host side of a termination policy: its settings and what the hosts read.
 
     A subclass is a frozen dataclass whose fields are declared with
@@ -268,28 +268,3 @@ class PolicyConfig(abc.ABC):
         trains its cache first, at addresses disjoint from the run's."""
         del estimator_settings, scene, rays, seed, record_depth, on_progress
         return self.build()
-
-    @classmethod
-    def keys(cls, prefix: str = "") -> set[str]:
-        """The config keys this policy owns (in an ``[[estimators]]`` entry)."""
-        return schema.config_keys(cls, prefix)
-
-    # --- command line (mcrender render): one flag per setting ------------------
-
-    @classmethod
-    def add_arguments(cls, parser, seen: set[str], defaults=None) -> None:
-        schema.add_arguments(parser, cls, defaults=defaults, seen=seen)
-
-    @classmethod
-    def from_arguments(cls, args, defaults=None):
-        return schema.from_arguments(cls, args, defaults=_own(cls, defaults))
-
-    @classmethod
-    def argument_names(cls) -> set[str]:
-        return schema.argument_names(cls)
-
-
-def _own(cls, defaults) -> dict:
-    """The entries of a defaults mapping that are settings of ``cls``."""
-    names = {f.name for f in schema.settings_fields(cls)}
-    return {k: v for k, v in (defaults or {}).items() if k in names}
