@@ -33,7 +33,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from scipy import stats as st
+from _chi2 import failures, hist_1d, hist_2d
 
 from mcrender.sampling import qmc, streams
 from mcrender.stats import sidak
@@ -44,35 +44,24 @@ ALPHA = 1e-3
 SEEDS = 4096  # points per histogram
 BINS_1D = 64  # 64 expected per cell
 BINS_2D = 8  # 8 x 8 cells, 64 expected per cell
+
+
+def _h1(u):
+    return hist_1d(u, BINS_1D)
+
+
+def _h2(u, v):
+    return hist_2d(u, v, BINS_2D)
+
+
 INDICES = (0, 1, 1000, 2**31 + 5)  # fixed sample indices
 CMJ_CASES = ((16, 3), (5, 4), (7, 6), (257, 100))  # (n, s): full and partial grids
 
 Case = tuple[str, np.ndarray]
 
 
-def two_sided_chi2(counts: np.ndarray) -> tuple[float, int, float]:
-    """(χ², dof, two-sided p) of counts against equal expected counts."""
-    counts = np.asarray(counts, np.float64).ravel()
-    expected = counts.sum() / counts.size
-    stat = float(np.sum((counts - expected) ** 2) / expected)
-    dof = counts.size - 1
-    p = 2.0 * min(st.chi2.sf(stat, dof), st.chi2.cdf(stat, dof))
-    return stat, dof, min(p, 1.0)
-
-
 def _unit(bits: np.ndarray) -> np.ndarray:
     return np.asarray(bits, np.float64) / 2.0**32
-
-
-def hist_1d(u: np.ndarray) -> np.ndarray:
-    idx = np.minimum((np.asarray(u, np.float64) * BINS_1D).astype(int), BINS_1D - 1)
-    return np.bincount(idx, minlength=BINS_1D)
-
-
-def hist_2d(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    i = np.minimum((np.asarray(u, np.float64) * BINS_2D).astype(int), BINS_2D - 1)
-    j = np.minimum((np.asarray(v, np.float64) * BINS_2D).astype(int), BINS_2D - 1)
-    return np.bincount(i * BINS_2D + j, minlength=BINS_2D * BINS_2D)
 
 
 def _seeds(seed: int) -> np.ndarray:
@@ -86,15 +75,6 @@ def _block_seeds(seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u = np.uint32
         a, b, _, _ = streams._hash4(seeds, u(7), u(0x5EED), u(0xB10C), u)
     return a, b
-
-
-def _failures(cases: list[Case], alpha: float) -> list[str]:
-    out = []
-    for name, counts in cases:
-        stat, dof, p = two_sided_chi2(counts)
-        if p <= alpha:
-            out.append(f"{name}: χ² = {stat:.1f} with {dof} dof, two-sided p = {p:.3g}")
-    return out
 
 
 # --- generators of cases ------------------------------------------------------------
@@ -116,12 +96,12 @@ def marginal_cases(seed: int, randomised: bool = True) -> Iterator[Case]:
             blocks = {"sobol_plain": plain}
         for name, block in blocks.items():
             for d in range(4):
-                yield f"{name} index {index} dim {d}", hist_1d(_unit(block[:, d]))
+                yield f"{name} index {index} dim {d}", _h1(_unit(block[:, d]))
     if randomised:
         for n, s in CMJ_CASES:
             p = qmc.cmj_numpy(s, n, seeds)
             for axis in range(2):
-                yield f"cmj n {n} s {s} axis {axis}", hist_1d(p[:, axis])
+                yield f"cmj n {n} s {s} axis {axis}", _h1(p[:, axis])
 
 
 def joint_cases(seed: int, cmj_rotate: bool = True) -> Iterator[Case]:
@@ -134,12 +114,12 @@ def joint_cases(seed: int, cmj_rotate: bool = True) -> Iterator[Case]:
                 block = getattr(qmc, name + "_numpy")(index, 2, seeds)
                 yield (
                     f"{name} index {index} dims 0,1",
-                    hist_2d(_unit(block[:, 0]), _unit(block[:, 1])),
+                    _h2(_unit(block[:, 0]), _unit(block[:, 1])),
                 )
     for n, s in CMJ_CASES:
         with np.errstate(over="ignore"):
             p = qmc._cmj(s, n, seeds, np, rotate=cmj_rotate)
-        yield f"cmj n {n} s {s} (x, y)", hist_2d(p[:, 0], p[:, 1])
+        yield f"cmj n {n} s {s} (x, y)", _h2(p[:, 0], p[:, 1])
 
 
 def blocks_over_seeds(seed: int, kind: str) -> Iterator[Case]:
@@ -161,7 +141,7 @@ def blocks_over_seeds(seed: int, kind: str) -> Iterator[Case]:
         for da, db in ((0, 0), (1, 1), (0, 1)):
             yield (
                 f"{kind} index {index} dims a{da},b{db}",
-                hist_2d(_unit(a[:, da]), _unit(b[:, db])),
+                _h2(_unit(a[:, da]), _unit(b[:, db])),
             )
 
 
@@ -184,7 +164,7 @@ def blocks_over_samples(seed: int, kind: str) -> Iterator[Case]:
         fn = getattr(qmc, kind + "_numpy")
         a, b = fn(index, 2, seed_a[0]), fn(index, 2, seed_b[0])
     for da, db in ((0, 0), (1, 1), (0, 1)):
-        yield f"{kind} dims a{da},b{db}", hist_2d(_unit(a[:, da]), _unit(b[:, db]))
+        yield f"{kind} dims a{da},b{db}", _h2(_unit(a[:, da]), _unit(b[:, db]))
 
 
 # --- tests -------------------------------------------------------------------------
@@ -196,7 +176,7 @@ def test_marginals_uniform_over_seeds(seed: int) -> None:
     (full and partial grids)."""
     cases = list(marginal_cases(seed))
     assert len(cases) == 40
-    bad = _failures(cases, sidak(ALPHA, len(cases)))
+    bad = failures(cases, sidak(ALPHA, len(cases)))
     assert not bad, f"seed {seed}:\n" + "\n".join(bad)
 
 
@@ -205,7 +185,7 @@ def test_negative_control_plain_marginals(seed: int) -> None:
     same for every seed, so every histogram is a single spike."""
     cases = list(marginal_cases(seed, randomised=False))
     assert len(cases) == 16
-    bad = _failures(cases, sidak(ALPHA, 40))
+    bad = failures(cases, sidak(ALPHA, 40))
     assert len(bad) == len(cases), f"only {len(bad)} of {len(cases)} rejected"
 
 
@@ -214,7 +194,7 @@ def test_joint_uniform_over_seeds(seed: int) -> None:
     of sobol_owen and sobol_xor at 2 fixed indices, and (x, y) of 4 CMJ points."""
     cases = list(joint_cases(seed))
     assert len(cases) == 8
-    bad = _failures(cases, sidak(ALPHA, len(cases)))
+    bad = failures(cases, sidak(ALPHA, len(cases)))
     assert not bad, f"seed {seed}:\n" + "\n".join(bad)
 
 
@@ -223,7 +203,7 @@ def test_negative_control_cmj_without_rotation(seed: int) -> None:
     last row's missing cells leave a corner that no point reaches unless the y strata
     are rotated (n = 5: x > 3/5 and y > 4/5, 8% of the square)."""
     cases = list(joint_cases(seed, cmj_rotate=False))
-    rejected = {f.split(":")[0] for f in _failures(cases, sidak(ALPHA, 8))}
+    rejected = {f.split(":")[0] for f in failures(cases, sidak(ALPHA, 8))}
     assert {"cmj n 5 s 4 (x, y)", "cmj n 7 s 6 (x, y)"} <= rejected, rejected
 
 
@@ -233,7 +213,7 @@ def test_blocks_independent_over_seeds(seed: int) -> None:
     2 indices."""
     cases = [c for k in ("sobol_owen", "sobol_xor") for c in blocks_over_seeds(seed, k)]
     assert len(cases) == 12
-    bad = _failures(cases, sidak(ALPHA, len(cases)))
+    bad = failures(cases, sidak(ALPHA, len(cases)))
     assert not bad, f"seed {seed}:\n" + "\n".join(bad)
 
 
@@ -241,8 +221,8 @@ def test_negative_control_blocks_over_seeds(seed: int) -> None:
     """Negative controls (must reject, same level): unrandomised blocks (one spike),
     and two blocks given the same seed (the diagonal, for the same dims)."""
     plain = list(blocks_over_seeds(seed, "plain"))
-    assert len(_failures(plain, sidak(ALPHA, 12))) == len(plain)
-    same = _failures(list(blocks_over_seeds(seed, "same_seed")), sidak(ALPHA, 12))
+    assert len(failures(plain, sidak(ALPHA, 12))) == len(plain)
+    same = failures(list(blocks_over_seeds(seed, "same_seed")), sidak(ALPHA, 12))
     assert {f.split(":")[0] for f in same} >= {
         f"same_seed index {i} dims a{d},b{d}" for i in INDICES[1:3] for d in (0, 1)
     }, same
@@ -255,7 +235,7 @@ def test_blocks_independent_over_samples(seed: int) -> None:
     statistics here are the same.)"""
     cases = list(blocks_over_samples(seed, "sobol_owen"))
     assert len(cases) == 3
-    bad = _failures(cases, sidak(ALPHA, len(cases)))
+    bad = failures(cases, sidak(ALPHA, len(cases)))
     assert not bad, f"seed {seed}:\n" + "\n".join(bad)
 
 
@@ -265,9 +245,9 @@ def test_negative_control_blocks_over_samples(seed: int) -> None:
     dim 0 are constant), and blocks that share one index shuffle (two scrambles of one
     Sobol point: a coordinate of one block fixes the same coordinate of the other)."""
     plain = list(blocks_over_samples(seed, "plain"))
-    bad = _failures(plain, sidak(ALPHA, 3))
+    bad = failures(plain, sidak(ALPHA, 3))
     assert len(bad) == len(plain), f"plain: only {len(bad)} of {len(plain)}"
-    shared = _failures(
+    shared = failures(
         list(blocks_over_samples(seed, "shared_shuffle")), sidak(ALPHA, 3)
     )
     rejected = {f.split(":")[0] for f in shared}

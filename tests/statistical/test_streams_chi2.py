@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy import stats as st
+from _chi2 import failures, hist_1d, hist_2d
 
 from mcrender.sampling import streams
 from mcrender.stats import sidak
@@ -33,6 +33,15 @@ ALPHA = 1e-4
 N = 1 << 18
 BINS_1D = 1024  # 256 expected per cell
 BINS_2D = 32  # 32 x 32 cells, 256 expected per cell
+
+
+def _h1(u):
+    return hist_1d(u, BINS_1D)
+
+
+def _h2(u, v):
+    return hist_2d(u, v, BINS_2D)
+
 
 # A generator maps (seed, query, samples [n], bounce, block) to uniforms [n, 4].
 Generator = Callable[[int, int, np.ndarray, int, int], np.ndarray]
@@ -73,34 +82,13 @@ def bounce_shift(seed, query, samples, bounce, block) -> np.ndarray:
     return np.mod(u + 0.5 * bounce, 1.0)
 
 
-def two_sided_chi2(counts: np.ndarray) -> tuple[float, int, float]:
-    """(χ², dof, two-sided p) of counts against equal expected counts."""
-    counts = np.asarray(counts, np.float64).ravel()
-    expected = counts.sum() / counts.size
-    stat = float(np.sum((counts - expected) ** 2) / expected)
-    dof = counts.size - 1
-    p = 2.0 * min(st.chi2.sf(stat, dof), st.chi2.cdf(stat, dof))
-    return stat, dof, min(p, 1.0)
-
-
-def hist_1d(u: np.ndarray) -> np.ndarray:
-    idx = np.minimum((np.asarray(u, np.float64) * BINS_1D).astype(int), BINS_1D - 1)
-    return np.bincount(idx, minlength=BINS_1D)
-
-
-def hist_2d(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    i = np.minimum((np.asarray(u, np.float64) * BINS_2D).astype(int), BINS_2D - 1)
-    j = np.minimum((np.asarray(v, np.float64) * BINS_2D).astype(int), BINS_2D - 1)
-    return np.bincount(i * BINS_2D + j, minlength=BINS_2D * BINS_2D)
-
-
 def one_d_cases(gen: Generator, seed: int):
     samples = np.arange(N, dtype=np.uint32)
     for bounce in (0, 1, 9):
         for block in (0, 3):
             u = gen(seed, 5, samples, bounce, block)
             for lane in range(4):
-                yield f"bounce {bounce} block {block} lane {lane}", hist_1d(u[:, lane])
+                yield f"bounce {bounce} block {block} lane {lane}", _h1(u[:, lane])
 
 
 def two_d_cases(gen: Generator, seed: int):
@@ -108,32 +96,23 @@ def two_d_cases(gen: Generator, seed: int):
     b0 = gen(seed, 5, s, 2, 0)
     b1 = gen(seed, 5, s, 2, 1)
     for i, j in ((0, 1), (1, 2), (2, 3), (0, 3)):
-        yield f"lanes {i},{j} of a block", hist_2d(b0[:, i], b0[:, j])
-    yield "lane 0 of blocks 0,1", hist_2d(b0[:, 0], b1[:, 0])
-    yield "lane 3 of blocks 0,1", hist_2d(b0[:, 3], b1[:, 3])
+        yield f"lanes {i},{j} of a block", _h2(b0[:, i], b0[:, j])
+    yield "lane 0 of blocks 0,1", _h2(b0[:, 0], b1[:, 0])
+    yield "lane 3 of blocks 0,1", _h2(b0[:, 3], b1[:, 3])
     # consecutive samples: (u_s, u_{s+1}), disjoint pairs
     even = gen(seed, 5, 2 * s, 2, 0)
     odd = gen(seed, 5, 2 * s + 1, 2, 0)
-    yield "consecutive samples, lane 0", hist_2d(even[:, 0], odd[:, 0])
-    yield "consecutive samples, lane 2", hist_2d(even[:, 2], odd[:, 2])
+    yield "consecutive samples, lane 0", _h2(even[:, 0], odd[:, 0])
+    yield "consecutive samples, lane 2", _h2(even[:, 2], odd[:, 2])
     # consecutive bounces of one sample
     nxt = gen(seed, 5, s, 3, 0)
-    yield "consecutive bounces, lane 0", hist_2d(b0[:, 0], nxt[:, 0])
-    yield "consecutive bounces, lane 1", hist_2d(b0[:, 1], nxt[:, 1])
+    yield "consecutive bounces, lane 0", _h2(b0[:, 0], nxt[:, 0])
+    yield "consecutive bounces, lane 1", _h2(b0[:, 1], nxt[:, 1])
     # consecutive queries and seeds at the same sample
     other_query = gen(seed, 6, s, 2, 0)
-    yield "consecutive queries, lane 0", hist_2d(b0[:, 0], other_query[:, 0])
+    yield "consecutive queries, lane 0", _h2(b0[:, 0], other_query[:, 0])
     other_seed = gen((seed + 1) % 2**32, 5, s, 2, 0)
-    yield "consecutive seeds, lane 0", hist_2d(b0[:, 0], other_seed[:, 0])
-
-
-def _failures(cases, alpha: float) -> list[str]:
-    out = []
-    for name, counts in cases:
-        stat, dof, p = two_sided_chi2(counts)
-        if p <= alpha:
-            out.append(f"{name}: χ² = {stat:.1f} with {dof} dof, two-sided p = {p:.3g}")
-    return out
+    yield "consecutive seeds, lane 0", _h2(b0[:, 0], other_seed[:, 0])
 
 
 def test_uniform_1d(seed: int) -> None:
@@ -141,7 +120,7 @@ def test_uniform_1d(seed: int) -> None:
     N = 2^18 consecutive samples in 1024 cells."""
     cases = list(one_d_cases(library, seed))
     assert len(cases) == 24
-    bad = _failures(cases, sidak(ALPHA, len(cases)))
+    bad = failures(cases, sidak(ALPHA, len(cases)))
     assert not bad, f"seed {seed}:\n" + "\n".join(bad)
 
 
@@ -150,7 +129,7 @@ def test_uniform_2d(seed: int) -> None:
     pairs of lanes and of blocks, consecutive samples, bounces, queries and seeds."""
     cases = list(two_d_cases(library, seed))
     assert len(cases) == 12
-    bad = _failures(cases, sidak(ALPHA, len(cases)))
+    bad = failures(cases, sidak(ALPHA, len(cases)))
     assert not bad, f"seed {seed}:\n" + "\n".join(bad)
 
 
@@ -158,16 +137,16 @@ def test_negative_control_counter_low_bits(seed: int) -> None:
     """Negative control (must reject, same tests and levels): the low 16 bits of a
     counter are exactly equidistributed in 1-D (χ² = 0: too even) and lie on the line
     v = u + 2^-16 in the consecutive-samples 2-D test."""
-    one = _failures(list(one_d_cases(low_bits_counter, seed)), sidak(ALPHA, 24))
+    one = failures(list(one_d_cases(low_bits_counter, seed)), sidak(ALPHA, 24))
     assert len(one) == 24, f"only {len(one)} of 24 1-D histograms rejected"
-    two = _failures(list(two_d_cases(low_bits_counter, seed)), sidak(ALPHA, 12))
+    two = failures(list(two_d_cases(low_bits_counter, seed)), sidak(ALPHA, 12))
     assert any(f.startswith("consecutive samples") for f in two), two
 
 
 def test_negative_control_bounce_shift(seed: int) -> None:
     """Negative control (must reject in 2-D, same level): uniforms that a bounce only
     shifts by 1/2 pass every 1-D test but fall on two lines for consecutive bounces."""
-    two = _failures(list(two_d_cases(bounce_shift, seed)), sidak(ALPHA, 12))
+    two = failures(list(two_d_cases(bounce_shift, seed)), sidak(ALPHA, 12))
     rejected = {f.split(":")[0] for f in two}
     assert {"consecutive bounces, lane 0", "consecutive bounces, lane 1"} <= rejected, (
         two
