@@ -116,13 +116,19 @@ def run_experiment(
     cfg: ExperimentConfig,
     on_samples: Callable[[int], None] | None = None,
     independent_streams: bool = False,
+    lanes: int = harness.DEFAULT_LANES,
+    tail_check: bool = True,
 ) -> ExperimentResult:
     """Run every (scene, estimator configuration) of ``cfg``; no file is written.
 
     By default every configuration of a scene reads the same stream (seed), so
     comparisons between them are less noisy; ``independent_streams`` gives
     configuration i the seed ``seed + i`` instead (a fit whose likelihood takes the
-    points as independent needs it).
+    points as independent needs it).  ``lanes`` are the walks each harness chunk
+    steps at once (a study that runs many small sample counts passes a small,
+    fixed number, so that every count reuses one compiled program);
+    ``tail_check = False`` skips the Hill tail index (its raw-sample kernel is one
+    more compilation per configuration).
     """
     started = time.perf_counter()
     ray = query_ray(cfg)
@@ -133,7 +139,7 @@ def run_experiment(
     images: list[dict] = []
     for scene_cfg in cfg.scenes:
         if scene_cfg.is_mesh and scene_cfg.pixel is None:
-            _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce)
+            _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce, lanes)
             continue
         if scene_cfg.is_mesh:
             # one pixel's centre ray as the query; no closed form to test against
@@ -176,6 +182,7 @@ def run_experiment(
                 entry.sampler.points(cfg.samples),
                 seed=seed,
                 record_depth=cfg.record_depth,
+                lanes=lanes,
                 on_chunk=on_samples,
                 stream=entry.sampler.build(),
                 replicates=replicates,
@@ -184,7 +191,7 @@ def run_experiment(
             # whose replicate means get the moment checks only
             tail = (
                 None
-                if reference is None or replicates
+                if reference is None or replicates or not tail_check
                 else _tail_samples(estimator, scene, query, params, result, seed)
             )
             row, bounce = _row(
@@ -226,7 +233,9 @@ def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
     return cam
 
 
-def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
+def _run_images(
+    cfg, scene_cfg, rows, images, on_samples, per_bounce, lanes=harness.DEFAULT_LANES
+) -> None:
     """One image per estimator configuration on a triangle scene (no closed form)."""
     try:
         loaded = scene_cfg.load()
@@ -246,6 +255,7 @@ def _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce) -> None:
             spp,
             seed=cfg.seed,
             on_chunk=on_samples,
+            lanes=lanes,
             record_depth=cfg.record_depth,
             stream=entry.sampler.build(),
             replicates=entry.sampler.replicates,

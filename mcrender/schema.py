@@ -40,6 +40,7 @@ __all__ = [
     "Number",
     "Boolean",
     "Choice",
+    "ListOf",
     "setting",
     "settings_fields",
     "parse",
@@ -253,6 +254,49 @@ class Choice(Domain):
 
     def describe(self) -> str:
         return "one of " + ", ".join(self.choices)
+
+
+@dataclass(frozen=True)
+class ListOf(Domain):
+    """A list of values of ``item`` (a tuple in Python); on the command line, the
+    values separated by commas."""
+
+    item: Domain = dataclasses.field(default_factory=lambda: Integer())
+    min_items: int = 1
+    max_items: int | None = None
+    #: each value strictly greater than the one before it
+    increasing: bool = False
+
+    def validate(self, value) -> tuple:
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",")]
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"must be a list, got {kind_of(value)} {value!r}")
+        items = []
+        for i, v in enumerate(value):
+            try:
+                items.append(self.item.validate(v))
+            except ValueError as err:
+                raise ValueError(f"item {i}: {err}") from None
+        if len(items) < self.min_items:
+            raise ValueError(
+                f"must have at least {self.min_items} items, got {len(items)}"
+            )
+        if self.max_items is not None and len(items) > self.max_items:
+            raise ValueError(
+                f"must have at most {self.max_items} items, got {len(items)}"
+            )
+        if self.increasing:
+            for i in range(1, len(items)):
+                if not items[i] > items[i - 1]:
+                    raise ValueError(
+                        f"must be increasing, got {items[i - 1]!r} then {items[i]!r}"
+                    )
+        return tuple(items)
+
+    def describe(self) -> str:
+        order = "increasing " if self.increasing else ""
+        return f"a list of {self.min_items} or more {order}items, each {self.item.describe()}"
 
 
 # --- settings dataclasses -----------------------------------------------------------

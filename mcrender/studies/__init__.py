@@ -9,6 +9,7 @@ study                  what it measures
 ``bias-vs-depth``      truncation bias against N, roulette beside it, MSE against rays
 ``per-term``           per-term sum (area formulation) against path tracing, per k
 ``shadow-roulette``    roulette on NEE shadow rays: rays saved against variance added
+``qmc-convergence``    randomised QMC: error against N per sampler, fitted exponents
 ``mcmc-study``         Markov chains against independent estimators (own schema)
 ``calibration``        rejection rates and power of the bias test (calibrate)
 =====================  ==============================================================
@@ -31,6 +32,7 @@ from mcrender.studies import (
     mcmc,
     mean_ci,
     per_term,
+    qmc_convergence,
     shadow_roulette,
     truncation,
     variance_vs_q,
@@ -47,6 +49,7 @@ BUILTIN = {
         truncation.BiasVsDepth,
         per_term.PerTerm,
         shadow_roulette.ShadowRouletteStudy,
+        qmc_convergence.QMCConvergence,
         mean_ci.NoPlot,
         mcmc.MCMCStudy,
         calibration.Calibration,
