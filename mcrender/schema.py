@@ -296,7 +296,8 @@ class ListOf(Domain):
 
     def describe(self) -> str:
         order = "increasing " if self.increasing else ""
-        return f"a list of {self.min_items} or more {order}items, each {self.item.describe()}"
+        each = self.item.describe()
+        return f"a list of {self.min_items} or more {order}items, each {each}"
 
 
 # --- settings dataclasses -----------------------------------------------------------

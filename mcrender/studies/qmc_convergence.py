@@ -13,8 +13,9 @@ entries' ``replicates``, the same for all), so that at each N:
 * the same for each per-depth term L_k that ``[plot] terms`` names (on a pixel of a
   triangle scene, k = 2 is the direct lighting of the first vertex and the last
   recorded row, k >= record_depth - 1, the indirect light beyond it);
-* the equal-time efficiency 1 / (variance × seconds per sample), and its ratio to
-  the independent sampler's row of the same configuration.
+* the equal-time efficiency 1 / (variance × seconds per sample) at the largest N,
+  the seconds per sample pooled over every N (one small run's time is noisy), and
+  its ratio to the independent sampler's of the same configuration.
 
 Each N runs with its own seed (``seed`` of the config hashed with N's index), so
 the errors at different N are independent, and the fitted exponent of
@@ -46,8 +47,8 @@ from mcrender.io import plots
 from mcrender.io import results as results_io
 from mcrender.io.plots import plt
 from mcrender.limits import MAX_DEPTH
-from mcrender.sampling import streams
 from mcrender.rows import csv_columns
+from mcrender.sampling import streams
 from mcrender.schema import ConfigError
 from mcrender.stats import tests
 from mcrender.studies.base import Study
@@ -155,7 +156,8 @@ class QMCConvergence(Study):
                 )  # fmt: skip
         if len(counts) > 1:
             raise ConfigError(
-                cfg.source, "estimators.replicates",
+                cfg.source,
+                "estimators.replicates",
                 f"every entry needs the same replicates R, got {sorted(counts)}",
             )
         for scene in cfg.scenes:
@@ -207,7 +209,9 @@ class QMCConvergence(Study):
             "lanes": lanes, "terms": list(self.settings.terms),
             "seeds": [c.seed for c in self._configs(cfg)],
         }  # fmt: skip
-        final.metadata["wall_seconds"] = sum(r.metadata["wall_seconds"] for r in results)
+        final.metadata["wall_seconds"] = sum(
+            r.metadata["wall_seconds"] for r in results
+        )
         # every N's rows (the table and results.csv are the largest N's)
         final.analysis["results_by_points"] = [
             row.columns() for res in results for row in res.rows
@@ -235,8 +239,8 @@ class QMCConvergence(Study):
             f"{', '.join(map(str, s['points']))}; exponent a of error ∝ N^a by least "
             "squares in log-log, 95 % interval (module doc of "
             "mcrender.studies.qmc_convergence); independent sampling: a = -0.5. "
-            "efficiency x: 1/(variance × seconds) at the largest N against the "
-            "independent sampler's row."
+            "efficiency x: 1/(variance × seconds per sample) at the largest N "
+            "(seconds pooled over every N) against the independent sampler's."
         )
         return "\n".join(lines)
 
@@ -295,8 +299,13 @@ def _analysis(results, points, replicates: int, terms_wanted) -> list[dict]:
     for rec in out:
         errors = [math.nan if rec["exact"] else e for e in rec["error"]]
         rec.update(fit_rate(rec["points"], errors, replicates))
+        # time per sample pooled over every N (a single small run's time is noisy)
+        weights = np.asarray(rec["points"], float)
+        seconds = float(np.sum(np.asarray(rec["seconds_per_sample"]) * weights)
+                        / np.sum(weights))  # fmt: skip
+        rec["pooled_seconds_per_sample"] = seconds
         var = rec["error"][-1] ** 2 * rec["points"][-1]
-        rec["efficiency"] = float(tests.efficiency(var, rec["seconds_per_sample"][-1]))
+        rec["efficiency"] = float(tests.efficiency(var, seconds))
     by_series = {(r["scene"], r["configuration"], r["term"]): r for r in out
                  if r["sampler"] == "independent"}  # fmt: skip
     for rec in out:
@@ -319,11 +328,14 @@ def rate_table(records: list[dict]) -> str:
     against independent sampling."""
     header = ("scene", "configuration", "term", "sampler", "exponent a [95 %]",
               "error at N max", "efficiency x")  # fmt: skip
-    lines = []
+    lines, exact = [], {}
     for r in records:
         if r["exact"]:
-            rate = "exact (zero variance)"
-        elif r["slope"] is None:
+            exact.setdefault((r["scene"], r["configuration"], r["term"]), []).append(
+                r["sampler_label"]
+            )
+            continue
+        if r["slope"] is None:
             rate = "-"
         else:
             rate = f"{r['slope']:+.2f} [{r['low']:+.2f}, {r['high']:+.2f}]"
@@ -334,10 +346,19 @@ def rate_table(records: list[dict]) -> str:
             rate, "-" if err is None else f"{err:.3g}",
             "-" if ratio is None else f"{ratio:.3g}",
         ))  # fmt: skip
-    widths = [max(len(h), *(len(x[i]) for x in lines)) for i, h in enumerate(header)]
-    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    out = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
-    return "\n".join(out + [fmt.format(*x) for x in lines])
+    out = []
+    if lines:
+        widths = [
+            max(len(h), *(len(x[i]) for x in lines)) for i, h in enumerate(header)
+        ]
+        fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+        out = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
+        out += [fmt.format(*x) for x in lines]
+    if exact:
+        out.append("\nexact (zero variance at every N, no rate):")
+        for (scene, config, term), samplers in exact.items():
+            out.append(f"  {scene} {config} {_term_name(term)}: {', '.join(samplers)}")
+    return "\n".join(out)
 
 
 def convergence_plot(records: list[dict], stem: Path, title: str) -> list[Path]:
@@ -347,15 +368,26 @@ def convergence_plot(records: list[dict], stem: Path, title: str) -> list[Path]:
     for r in records:
         if not r["exact"]:
             panels.setdefault((r["scene"], r["configuration"], r["term"]), []).append(r)
+    # a term whose errors are the whole estimate's (the other terms constant) would
+    # repeat its panel
+    for key in [k for k in panels if k[2] != WHOLE]:
+        whole = panels.get((*key[:2], WHOLE))
+        if whole is not None and [r["error"] for r in whole] == [
+            r["error"] for r in panels[key]
+        ]:
+            del panels[key]
     count = max(1, len(panels))
     cols = min(4, count)
     rows = -(-count // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.6 * rows),
                              layout="constrained", squeeze=False)  # fmt: skip
-    for ax, ((scene, config, term), group) in zip(axes.flat, panels.items()):
+    for ax, ((scene, config, term), group) in zip(
+        axes.flat, panels.items(), strict=False
+    ):
         for r in group:
             n = np.asarray(r["points"], float)
             e = plots.numbers(r["error"])
+            e[e <= 0] = np.nan  # no spread at this N (all replicates equal)
             label = r["sampler_label"]
             if r["slope"] is not None:
                 label += f" ({r['slope']:+.2f})"
