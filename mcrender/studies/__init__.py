@@ -9,6 +9,8 @@ study                  what it measures
 ``bias-vs-depth``      truncation bias against N, roulette beside it, MSE against rays
 ``per-term``           per-term sum (area formulation) against path tracing, per k
 ``shadow-roulette``    roulette on NEE shadow rays: rays saved against variance added
+``ears``               every termination policy on images: equal-cost efficiency,
+                       equal-time relMSE, training time, learned factors (EARS, ADRRS)
 ``mcmc-study``         Markov chains against independent estimators (own schema)
 ``calibration``        rejection rates and power of the bias test (calibrate)
 =====================  ==============================================================
@@ -28,6 +30,7 @@ from mcrender.plugins import Registry
 from mcrender.schema import Checker, ConfigError
 from mcrender.studies import (
     calibration,
+    ears,
     mcmc,
     mean_ci,
     per_term,
@@ -47,6 +50,7 @@ BUILTIN = {
         truncation.BiasVsDepth,
         per_term.PerTerm,
         shadow_roulette.ShadowRouletteStudy,
+        ears.EarsStudy,
         mean_ci.NoPlot,
         mcmc.MCMCStudy,
         calibration.Calibration,

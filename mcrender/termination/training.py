@@ -69,6 +69,7 @@ __all__ = [
     "train",
     "training_seed",
     "camera_queries",
+    "first_vertex_factors",
     "TRAIN_TAG",
     "CHUNK",
 ]
@@ -127,6 +128,32 @@ def camera_queries(cam) -> Ray:
     half = jnp.full((cam.num_pixels, 2), 0.5, jnp.float32)
     r = jax.vmap(lambda i, u: camera_lib.ray(cam, i, u))(index, half)
     return Ray(np.asarray(r.origin), np.asarray(r.direction))
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _first_vertex_factors(cam, policy, scene):
+    ops = scene_base.ops(scene)
+    index = jnp.arange(cam.num_pixels)
+    half = jnp.full((cam.num_pixels, 2), 0.5, jnp.float32)
+
+    def one(i, u):
+        hit = ops.intersect(scene, camera_lib.ray(cam, i, u))
+        r = base.survival_probability(policy, hit.albedo, 0, hit.point, hit.normal)
+        return jnp.where(hit.valid, r, 0.0)
+
+    return jax.vmap(one)(index, half)
+
+
+def first_vertex_factors(policy: base.Termination, scene, cam) -> np.ndarray:
+    """The factor r a policy gives at each pixel's first vertex (host, [H, W]).
+
+    The vertex is where the pixel's centre ray first hits the scene, at depth 0,
+    with the throughput a walk from the camera shows there (its albedo); 0 where
+    the ray escapes.  For a learned policy this is an image of what it learned:
+    r < 1 where it roulettes the first bounce, r > 1 where it splits it.
+    """
+    r = _first_vertex_factors(cam, policy, scene)
+    return np.asarray(r, np.float64).reshape(cam.height, cam.width)
 
 
 # --- the recording walk ------------------------------------------------------------
