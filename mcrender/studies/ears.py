@@ -13,7 +13,7 @@ throughput roulette in the shipped config):
 2. **equal cost**: efficiency 1 / (mean pixel variance × rays per sample), the
    variance being the per-sample variance of the pixel luminance; also per second
    (render seconds, compilation excluded);
-3. **equal time**: each policy renders again with spp_i = max(2, round(spp × t_0 /
+3. **equal time**: each policy renders again with spp_i = max(4, round(spp × t_0 /
    t_i)) samples per pixel, t_i the render seconds per sample of its step-1 image
    and t_0 the baseline's, so that every policy gets the baseline's render seconds
    (the training time is *not* charged: it is reported beside); its error is the
@@ -24,8 +24,9 @@ throughput roulette in the shipped config):
    by its own noise, mean over pixels of Var(I_ref) / (I_ref² + ε), is reported as
    the floor of every relMSE;
 5. **what was learned**: for each policy with a cache, the factor r it gives at
-   each pixel's first vertex (:func:`~mcrender.termination.training.first_vertex_factors`:
-   r < 1 roulette, r > 1 splitting) as an EXR and a heat map.
+   each pixel's first vertex (r < 1 roulette, r > 1 splitting; see
+   :func:`~mcrender.termination.training.first_vertex_factors`) as an EXR and a
+   heat map.
 
 Settings (``[plot]`` keys): ``reference_spp``, ``epsilon``, ``equal_time``
 (false: skip step 3).  Resolution and spp are the scenes' ``width``, ``height``,
@@ -60,11 +61,18 @@ from mcrender.termination import training
 __all__ = ["EarsStudy", "EarsSettings", "EarsResult", "COLUMNS", "relative_mse",
            "ears_plot"]  # fmt: skip
 
+#: the fewest samples per pixel of an equal-time render: a policy slower than the
+#: baseline by more than spp / 4 gets more than the baseline's seconds (its
+#: ``equal_time_seconds`` says how many); fewer samples would make the relMSE the
+#: square of a few fireflies, and the harness compiles another program for them
+MIN_EQUAL_TIME_SPP = 4
+
 #: the columns of results.csv, in order
 COLUMNS = (
     "scene", "policy", "label", "spp", "mean", "variance", "rays_per_sample",
     "seconds_per_sample", "efficiency_rays", "efficiency_seconds",
-    "efficiency_vs_baseline", "train_seconds", "equal_time_spp",
+    "efficiency_vs_baseline", "efficiency_seconds_vs_baseline", "train_seconds",
+    "equal_time_spp",
     "equal_time_seconds", "rel_mse", "rel_mse_stderr", "rel_mse_expected",
     "rel_mse_gain", "reference_floor", "factor_min", "factor_median", "factor_max",
     "split_fraction", "image", "factors_image",
@@ -238,12 +246,18 @@ class EarsStudy(Study):
             budget = base_image.seconds
             for (row, image), (estimator, params) in zip(scene_rows, built,
                                                             strict=True):  # fmt: skip
-                row["efficiency_vs_baseline"] = (
-                    row["efficiency_rays"] / base_row["efficiency_rays"]
+                row.update(
+                    efficiency_vs_baseline=row["efficiency_rays"]
+                    / base_row["efficiency_rays"],
+                    efficiency_seconds_vs_baseline=row["efficiency_seconds"]
+                    / base_row["efficiency_seconds"],
                 )
                 spp_eq = spp
                 if s.equal_time:
-                    spp_eq = max(2, round(spp * budget / max(image.seconds, 1e-12)))
+                    spp_eq = max(
+                        MIN_EQUAL_TIME_SPP,
+                        round(spp * budget / max(image.seconds, 1e-12)),
+                    )
                 chosen = image if spp_eq == spp else render(
                     estimator, scene, cam, params, spp_eq, seed=cfg.seed,
                     on_chunk=on_samples,
@@ -253,8 +267,12 @@ class EarsStudy(Study):
                 err, err_se, floor = relative_mse(y_eq, y_ref, s.epsilon, var_ref,
                                                   s.reference_spp)  # fmt: skip
                 expected = float(np.mean(var_eq / chosen.spp / (y_ref**2 + s.epsilon)))
-                row.update(rel_mse=err, rel_mse_stderr=err_se,
-                           rel_mse_expected=expected + floor, reference_floor=floor)
+                row.update(
+                    rel_mse=err,
+                    rel_mse_stderr=err_se,
+                    rel_mse_expected=expected + floor,
+                    reference_floor=floor,
+                )
             for row, _ in scene_rows:
                 row["rel_mse_gain"] = base_row["rel_mse"] / row["rel_mse"] if (
                     row["rel_mse"] > 0) else None  # fmt: skip
@@ -264,7 +282,7 @@ class EarsStudy(Study):
             **dataclasses.asdict(s),
             "baseline": cfg.estimators[0].label,
             "reference_seed": (cfg.seed + 1) % 2**32,
-            "equal_time": "spp_i = max(2, round(spp x t_baseline / t_i)), t the "
+            "equal_time": "spp_i = max(4, round(spp x t_baseline / t_i)), t the "
             "render seconds of the equal-spp image (compilation and training "
             "excluded)",
             "rel_mse": "mean over pixels of (Y - Y_ref)^2 / (Y_ref^2 + epsilon)",
@@ -311,11 +329,13 @@ class EarsStudy(Study):
         meta = result.metadata["ears_study"]
         lines.append(
             f"\nefficiency: 1/(mean pixel variance x rays per sample), equal spp; x "
-            f"base: relative to the first policy ({meta['baseline']}). equal time: "
-            "each policy renders spp_eq = round(spp x t_base / t) samples per pixel "
-            "for the baseline's render seconds (compilation and training excluded; "
-            f"seconds measured on this machine). relMSE: mean over pixels of "
-            f"(Y - Y_ref)^2 / (Y_ref^2 + {s.epsilon:g}), reference: the baseline at "
+            f"base: relative to the first policy ({meta['baseline']}); x base (s): "
+            "the same per render second (the equal-time gain the variances predict). "
+            "equal time: each policy renders spp_eq = max(4, round(spp x t_base / "
+            "t)) samples per pixel for the baseline's render seconds (compilation "
+            "and training excluded; seconds measured on this machine). relMSE: "
+            f"mean over pixels of (Y - Y_ref)^2 / (Y_ref^2 + {s.epsilon:g}), "
+            "reference: the baseline at "
             f"{s.reference_spp} spp, seed {meta['reference_seed']}; floor: the part "
             "due to the reference's noise; gain: baseline relMSE / relMSE."
         )
@@ -329,8 +349,8 @@ def _fmt(value, spec: str) -> str:
 def format_ears_table(rows: list[dict]) -> str:
     """One line per scene × policy."""
     header = ("scene", "policy", "spp", "rays/spp", "variance", "efficiency",
-              "x base", "s/spp", "eq-time spp", "relMSE", "(floor)", "gain",
-              "train s", "r first vertex")  # fmt: skip
+              "x base", "x base (s)", "s/spp", "eq-time spp", "relMSE", "(floor)",
+              "gain", "train s", "r first vertex")  # fmt: skip
     lines = []
     for r in rows:
         factor = "-" if r["factor_median"] is None else (
@@ -340,7 +360,9 @@ def format_ears_table(rows: list[dict]) -> str:
         lines.append((
             r["scene"], r["label"], str(r["spp"]), f"{r['rays_per_sample']:.2f}",
             f"{r['variance']:.4g}", f"{r['efficiency_rays']:.4g}",
-            f"{r['efficiency_vs_baseline']:.3g}", f"{r['seconds_per_sample']:.3g}",
+            f"{r['efficiency_vs_baseline']:.3g}",
+            f"{r['efficiency_seconds_vs_baseline']:.3g}",
+            f"{r['seconds_per_sample']:.3g}",
             str(r["equal_time_spp"]),
             f"{r['rel_mse']:.4g} ± {r['rel_mse_stderr']:.2g}",
             _fmt(r["reference_floor"], ".2g"), _fmt(r["rel_mse_gain"], ".3g"),
