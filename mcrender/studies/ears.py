@@ -14,9 +14,12 @@ throughput roulette in the shipped config):
    variance being the per-sample variance of the pixel luminance; also per second
    (render seconds, compilation excluded);
 3. **equal time**: each policy renders again with spp_i = max(4, round(spp × t_0 /
-   t_i)) samples per pixel, t_i the render seconds per sample of its step-1 image
-   and t_0 the baseline's, so that every policy gets the baseline's render seconds
-   (the training time is *not* charged: it is reported beside); its error is the
+   t_i)) samples per pixel, t_i the render seconds of its step-1 image and t_0 the
+   baseline's, so that every policy gets the baseline's render seconds (corrected
+   once from the new render's own seconds where it is more than 25 % off: render
+   time is not proportional to spp; the seconds it took over the baseline's are the
+   ``equal_time_ratio`` column; the training time is *not* charged: it is reported
+   beside); its error is the
    relative MSE against a reference, relMSE = mean over pixels of
    (I - I_ref)² / (I_ref² + ε) in luminance (ε = ``epsilon``, 0.01 by default);
 4. the **reference** is the baseline policy at ``reference_spp`` samples per pixel
@@ -41,6 +44,7 @@ baseline), one EXR (+ previews) per step-1 render, ``NN-reference.exr`` per scen
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -73,7 +77,8 @@ COLUMNS = (
     "seconds_per_sample", "efficiency_rays", "efficiency_seconds",
     "efficiency_vs_baseline", "efficiency_seconds_vs_baseline", "train_seconds",
     "equal_time_spp",
-    "equal_time_seconds", "rel_mse", "rel_mse_stderr", "rel_mse_expected",
+    "equal_time_seconds",
+    "equal_time_ratio", "rel_mse", "rel_mse_stderr", "rel_mse_expected",
     "rel_mse_gain", "reference_floor", "factor_min", "factor_median", "factor_max",
     "split_fraction", "image", "factors_image",
 )  # fmt: skip
@@ -124,6 +129,27 @@ def relative_mse(y, y_ref, epsilon: float, variance_ref=None, n_ref: int = 1):
     if variance_ref is not None:
         floor = float(np.mean(np.asarray(variance_ref).reshape(-1) / n_ref / scale))
     return float(np.mean(per)), stderr, floor
+
+
+def _equal_time(image, budget: float, render_at):
+    """The render of ``image``'s policy closest to ``budget`` render seconds.
+
+    spp is first scaled by the seconds ratio of ``image`` (spp' = spp × budget /
+    seconds, at least :data:`MIN_EQUAL_TIME_SPP`); the render time is not
+    proportional to spp (a walk of vectorised lanes lasts as long as its longest
+    lane, a fixed part at low spp), so a render more than 25 % off the budget is
+    corrected once from its own seconds.
+    """
+    chosen = image
+    for _ in range(2):
+        spp = max(MIN_EQUAL_TIME_SPP,
+                  round(chosen.spp * budget / max(chosen.seconds, 1e-12)))  # fmt: skip
+        if spp == chosen.spp:
+            break
+        chosen = render_at(spp)
+        if abs(chosen.seconds / budget - 1.0) <= 0.25:
+            break
+    return chosen
 
 
 def _luminance_image(image):
@@ -252,17 +278,17 @@ class EarsStudy(Study):
                     efficiency_seconds_vs_baseline=row["efficiency_seconds"]
                     / base_row["efficiency_seconds"],
                 )
-                spp_eq = spp
+                chosen = image
                 if s.equal_time:
-                    spp_eq = max(
-                        MIN_EQUAL_TIME_SPP,
-                        round(spp * budget / max(image.seconds, 1e-12)),
-                    )
-                chosen = image if spp_eq == spp else render(
-                    estimator, scene, cam, params, spp_eq, seed=cfg.seed,
-                    on_chunk=on_samples,
+                    render_at = functools.partial(
+                        render, estimator, scene, cam, params, seed=cfg.seed,
+                        on_chunk=on_samples,
+                    )  # fmt: skip
+                    chosen = _equal_time(image, budget, render_at)
+                row.update(
+                    equal_time_spp=chosen.spp, equal_time_seconds=chosen.seconds,
+                    equal_time_ratio=chosen.seconds / budget,
                 )  # fmt: skip
-                row.update(equal_time_spp=spp_eq, equal_time_seconds=chosen.seconds)
                 y_eq, var_eq = _luminance_image(chosen)
                 err, err_se, floor = relative_mse(y_eq, y_ref, s.epsilon, var_ref,
                                                   s.reference_spp)  # fmt: skip
@@ -284,7 +310,8 @@ class EarsStudy(Study):
             "reference_seed": (cfg.seed + 1) % 2**32,
             "equal_time": "spp_i = max(4, round(spp x t_baseline / t_i)), t the "
             "render seconds of the equal-spp image (compilation and training "
-            "excluded)",
+            "excluded), corrected once from its own seconds if more than 25 % off; "
+            "equal_time_ratio: the seconds it took / the baseline's",
             "rel_mse": "mean over pixels of (Y - Y_ref)^2 / (Y_ref^2 + epsilon)",
         }  # fmt: skip
         return EarsResult(cfg, rows, metadata, renders, factors)
@@ -332,7 +359,8 @@ class EarsStudy(Study):
             f"base: relative to the first policy ({meta['baseline']}); x base (s): "
             "the same per render second (the equal-time gain the variances predict). "
             "equal time: each policy renders spp_eq = max(4, round(spp x t_base / "
-            "t)) samples per pixel for the baseline's render seconds (compilation "
+            "t)) samples per pixel for the baseline's render seconds (corrected once "
+            "if 25 % off; 'time': the seconds it took / the baseline's; compilation "
             "and training excluded; seconds measured on this machine). relMSE: "
             f"mean over pixels of (Y - Y_ref)^2 / (Y_ref^2 + {s.epsilon:g}), "
             "reference: the baseline at "
@@ -349,8 +377,8 @@ def _fmt(value, spec: str) -> str:
 def format_ears_table(rows: list[dict]) -> str:
     """One line per scene × policy."""
     header = ("scene", "policy", "spp", "rays/spp", "variance", "efficiency",
-              "x base", "x base (s)", "s/spp", "eq-time spp", "relMSE", "(floor)",
-              "gain", "train s", "r first vertex")  # fmt: skip
+              "x base", "x base (s)", "s/spp", "eq-time spp", "time", "relMSE",
+              "(floor)", "gain", "train s", "r first vertex")  # fmt: skip
     lines = []
     for r in rows:
         factor = "-" if r["factor_median"] is None else (
@@ -363,7 +391,7 @@ def format_ears_table(rows: list[dict]) -> str:
             f"{r['efficiency_vs_baseline']:.3g}",
             f"{r['efficiency_seconds_vs_baseline']:.3g}",
             f"{r['seconds_per_sample']:.3g}",
-            str(r["equal_time_spp"]),
+            str(r["equal_time_spp"]), f"{r['equal_time_ratio']:.2g}",
             f"{r['rel_mse']:.4g} ± {r['rel_mse_stderr']:.2g}",
             _fmt(r["reference_floor"], ".2g"), _fmt(r["rel_mse_gain"], ".3g"),
             _fmt(r["train_seconds"], ".3g"), factor,
