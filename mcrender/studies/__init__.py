@@ -10,6 +10,8 @@ study                  what it measures
 ``per-term``           per-term sum (area formulation) against path tracing, per k
 ``shadow-roulette``    roulette on NEE shadow rays: rays saved against variance added
 ``qmc-convergence``    randomised QMC: error against N per sampler, fitted exponents
+``ears``               every termination policy on images: equal-cost efficiency,
+                       equal-time relMSE, training time, learned factors (EARS, ADRRS)
 ``mcmc-study``         Markov chains against independent estimators (own schema)
 ``calibration``        rejection rates and power of the bias test (calibrate)
 =====================  ==============================================================
@@ -29,6 +31,7 @@ from mcrender.plugins import Registry
 from mcrender.schema import Checker, ConfigError
 from mcrender.studies import (
     calibration,
+    ears,
     mcmc,
     mean_ci,
     per_term,
@@ -50,6 +53,7 @@ BUILTIN = {
         per_term.PerTerm,
         shadow_roulette.ShadowRouletteStudy,
         qmc_convergence.QMCConvergence,
+        ears.EarsStudy,
         mean_ci.NoPlot,
         mcmc.MCMCStudy,
         calibration.Calibration,
