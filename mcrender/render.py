@@ -56,7 +56,8 @@ def render(
 
     ``record_depth`` > 1 keeps per-pixel statistics of each term L_k in
     ``image.result.per_bounce`` ([pixels, K, 4]).  ``stream`` and ``replicates``
-    choose the sampler (:func:`mcrender.stats.harness.run`): with R >= 2
+    choose the sampler (:func:`mcrender.stats.harness.run`; the stream is given the
+    resolution, :meth:`~mcrender.sampling.streams.Stream.for_image`): with R >= 2
     replicates, ``spp`` = R × N and each pixel's error bar is the spread of its R
     replicate means; ``variance`` is then N times the variance of a replicate mean
     (the per-sample variance independent samples would need for that error).
@@ -64,6 +65,8 @@ def render(
     if replicates and spp % replicates:
         raise ValueError(f"spp = {spp} is not a multiple of replicates = {replicates}")
     width, height = cam.width, cam.height
+    if stream is not None:  # a screen-space stream learns where each pixel lies
+        stream = stream.for_image(width, height)
     queries = Ray(
         np.zeros((width * height, 3), np.float32),
         np.zeros((width * height, 3), np.float32),

@@ -31,6 +31,7 @@ __all__ = [
     "IndependentConfig",
     "StratifiedConfig",
     "SobolConfig",
+    "ZSobolConfig",
     "BUILTIN",
     "MAX_REPLICATES",
     "DEFAULT_REPLICATES",
@@ -155,5 +156,18 @@ class SobolConfig(SamplerConfig):
         return {**super().columns(), "scramble": self.scramble}
 
 
+@dataclasses.dataclass(frozen=True)
+class ZSobolConfig(SamplerConfig):
+    name = "zsobol"
+    summary = "Owen-scrambled Sobol with pixels in Morton order: blue-noise error"
+
+    replicates: int = _randomised_replicates()
+
+    def build(self) -> streams.Stream:
+        return sequences.ZSobol()
+
+
 #: The package's own samplers, by registered name.
-BUILTIN = {c.name: c for c in (IndependentConfig, StratifiedConfig, SobolConfig)}
+BUILTIN = {
+    c.name: c for c in (IndependentConfig, StratifiedConfig, SobolConfig, ZSobolConfig)
+}

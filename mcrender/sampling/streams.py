@@ -82,6 +82,17 @@ class Stream(abc.ABC):
     def uniforms(self, key: SampleKey, bounce, block: int) -> jax.Array:
         """Four uniforms in [0, 1) (float32 [4]) at (key, bounce, block)."""
 
+    def for_image(self, width: int, height: int) -> Stream:
+        """This stream for the queries of a ``width`` x ``height`` image, query ``row
+        * width + col`` being pixel (col, row): the renderer calls it before a render.
+
+        A stream whose point sets depend on where a pixel lies (a screen-space
+        ordering such as :class:`~mcrender.sampling.sequences.ZSobol`) returns a copy
+        that knows the resolution; every other stream is itself (the default).
+        """
+        del width, height
+        return self
+
 
 @dataclasses.dataclass(frozen=True)
 class Independent(Stream):
