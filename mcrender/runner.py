@@ -10,6 +10,17 @@ further raw samples, at most the walk steps of the moments run
 (:func:`_tail_samples`); an index significantly below 4 makes the row "not
 testable" like the moment checks do.
 
+Randomised-QMC rows (R >= 2 replicates) get the same Hill check, on independent raw
+samples of the same estimator: every point of a scrambled stream is marginally
+uniform, so one sample of an RQMC row has exactly the law of one independent sample
+of the estimator, and the per-sample tail index is the same.  An infinite fourth
+moment (index below 4) makes the R replicate means heavy-tailed as well, and their
+spread, hence the t-test on R - 1 degrees of freedom, unreliable: such a row is "not
+testable" like an independent one.  The moment checks (count, largest share, error
+of the variance), calibrated for n >~ 1e4 raw samples, do not apply to a handful of
+replicate means, whose few degrees of freedom the t distribution already accounts
+for: an RQMC row is judged by the Hill index (and the closed form's finiteness).
+
 Scalar columns are the luminance Y of the RGB estimate (equal to every channel in a
 grey scene).  The bias tests of one experiment share the family-wise level ``alpha``:
 each row is tested at the Sidak level alpha_1 = 1 - (1 - alpha)^(1/rows).
@@ -180,11 +191,11 @@ def run_experiment(
                 stream=entry.sampler.build(),
                 replicates=replicates,
             )
-            # the Hill index needs independent raw samples: none for randomised QMC,
-            # whose replicate means get the moment checks only
+            # raw samples for the Hill index; independent ones for randomised QMC
+            # too (a scrambled point has the law of an independent one)
             tail = (
                 None
-                if reference is None or replicates
+                if reference is None
                 else _tail_samples(estimator, scene, query, params, result, seed)
             )
             row, bounce = _row(
@@ -204,7 +215,8 @@ def run_experiment(
     metadata = run_metadata(cfg, time.perf_counter() - started, alpha_row)
     metadata["tail_index_samples"] = {  # how the rows' tail_index was measured
         "max": TAIL_SAMPLES, "batch": TAIL_BATCH, "cost": TAIL_COST,
-        "addresses": "samples [n, n + tail_samples) of each row's query and seed",
+        "addresses": "samples [n, n + tail_samples) of each row's query and seed "
+        "(the independent stream, also for randomised-QMC rows; n = R x N there)",
     }  # fmt: skip
     for row in rows:
         row.alpha_per_row = alpha_row
@@ -312,12 +324,15 @@ def _tail_samples(estimator, scene, query, params, result, seed) -> np.ndarray |
     statistics can (``tests.tail_index``: ``k = sqrt(m)`` of them, standard error
     ``alpha / m^(1/4)``, so a 16x smaller ``m`` only doubles it).
 
-    Addresses: ``(seed, query 0, s)`` with ``s`` in ``[n, n + m)``, the stream of
-    the moments run but *disjoint* from its samples ``[0, n)``: independent of the
-    tested mean, so the decision "testable or not" does not select on the t
-    statistic (the t-test keeps its level among the rows called testable).  Only
-    when ``n + TAIL_SAMPLES`` would pass the harness's int32 offset (a run of ~2^31
-    samples) are the run's own first samples reused.
+    Addresses: ``(seed, query 0, s)`` with ``s`` in ``[n, n + m)`` of the
+    independent stream: the stream of the moments run but *disjoint* from its
+    samples ``[0, n)``, independent of the tested mean, so the decision "testable or
+    not" does not select on the t statistic (the t-test keeps its level among the
+    rows called testable).  Only when ``n + TAIL_SAMPLES`` would pass the harness's
+    int32 offset (a run of ~2^31 samples) are the run's own first samples reused.
+    A randomised-QMC row (``n = R x N``) read other streams, at the replicates' seed
+    words: the same independent samples are then the per-sample law of its
+    estimator (see the module doc), at addresses disjoint from the run's.
 
     Cost: ``harness.samples`` runs a ``vmap`` of whole walks, as long as the longest
     walk of its batch, so the samples come in batches of ``b = min(n,
@@ -373,7 +388,7 @@ def _row(
     seconds = result.seconds / result.n
     # with raw samples diagnose adds the Hill check (index significantly below 4:
     # unreliable), which _verdict turns into "not testable" like the moment checks
-    diag = tests.diagnose(est, samples=tail)
+    diag = tests.diagnose(est, samples=tail, **_replicate_guard(result))
     lattice = None if tail is None else bool(tests.tail_index(tail).discrete)
     expected_bias = 0.0 if known else None
     expected = test
@@ -451,6 +466,17 @@ def _row(
         scene_label=scene_cfg.label,
     )
     return row, bounce
+
+
+def _replicate_guard(result) -> dict:
+    """diagnose's thresholds for a row: the defaults, but for R replicate means only
+    R >= 2 and finite moments (plus the Hill check of the raw samples): see the
+    module doc."""
+    if not result.replicates:
+        return {}
+    return dict(
+        min_count=2, max_share_threshold=math.inf, variance_rse_threshold=math.inf
+    )
 
 
 def _dof(result) -> int:

@@ -220,3 +220,86 @@ def test_the_quickstart_verdicts_are_unchanged():
     for row in (q03, q05):
         assert row.tail_index < 4.0 and row.tail_discrete is True
         assert "Hill" not in row.diagnostics
+
+
+# --- randomised QMC: the Hill check of independent raw samples ---------------------
+
+RQMC = """
+seed = 1
+samples = 32768
+record_depth = 2
+[scene]
+type = "furnace"
+albedo = 0.8
+[[estimators]]
+termination = "roulette"
+direction_sampling = ["cosine", "uniform"]
+q = 0.1
+sampler = "sobol"
+replicates = 16
+[[estimators]]
+termination = "roulette"
+q = 0.5
+sampler = "zsobol"
+replicates = 16
+"""
+
+RQMC_HEAVY = "furnace(rho=0.8) path/uniform q=0.1 sobol R=16"
+RQMC_LIGHT = "furnace(rho=0.8) path/cosine q=0.1 sobol R=16"
+#: 1 - q = 0.5 <= rho^2 = 0.64: infinite variance (configs/variance-vs-q.toml)
+RQMC_INFINITE = "furnace(rho=0.8) path/cosine q=0.5 zsobol R=16"
+
+
+@pytest.fixture(scope="module")
+def rqmc_rows():
+    on = {r.label: r for r in _rows(RQMC)}
+    off = {r.label: r for r in _rows(RQMC, tail_samples=0)}
+    return on, off
+
+
+def test_an_rqmc_row_of_a_heavy_tail_is_not_testable(rqmc_rows):
+    # one scrambled sample has the law of an independent one: the Hill index of
+    # independent raw samples of the same estimator is the row's per-sample index
+    on, off = rqmc_rows
+    heavy = on[RQMC_HEAVY]
+    assert heavy.finite_variance_theory is True and heavy.error_dof == 15
+    assert heavy.tail_samples >= runner.TAIL_BATCH and heavy.tail_discrete is False
+    assert heavy.tail_index + 1.96 * heavy.tail_index_stderr < 4.0
+    assert not heavy.reliable and heavy.verdict == "NOT TESTABLE at this budget (!)"
+    assert "Hill tail index" in heavy.diagnostics
+    # without raw samples only the moments of the 16 replicate means are left:
+    # the row would be tested
+    assert off[RQMC_HEAVY].reliable and off[RQMC_HEAVY].verdict == "no bias detected"
+    for key in ("mean", "stderr", "p_value", "variance"):
+        assert getattr(heavy, key) == getattr(off[RQMC_HEAVY], key)
+
+
+def test_an_rqmc_row_of_a_light_tail_stays_testable(rqmc_rows):
+    on, _ = rqmc_rows
+    light = on[RQMC_LIGHT]
+    assert light.tail_index == math.inf and light.tail_samples >= runner.TAIL_BATCH
+    assert light.reliable and light.verdict == "no bias detected"
+    assert light.diagnostics == ""
+
+
+def test_an_rqmc_row_of_an_infinite_variance_is_not_testable(rqmc_rows):
+    on, _ = rqmc_rows
+    row = on[RQMC_INFINITE]
+    assert row.finite_variance_theory is False and row.tail_samples > 0
+    assert not row.reliable and row.verdict == "NOT TESTABLE at this budget (!)"
+
+
+def test_the_rqmc_tail_samples_are_independent_ones_after_the_run(monkeypatch):
+    # the addresses [R N, R N + m) of the independent stream and the row's seed:
+    # disjoint from the run's (the replicates' seed words, the Sobol stream)
+    from mcrender.sampling import sequences
+
+    est, scene, ray, params, _ = _furnace_run(8)
+    result = harness.run(est, scene, ray, params, 64, seed=3, record_depth=1,
+                         stream=sequences.Sobol(), replicates=16)  # fmt: skip
+    monkeypatch.setattr(runner, "TAIL_COST", 1e9)
+    monkeypatch.setattr(runner, "TAIL_SAMPLES", 1024)
+    tail = runner._tail_samples(est, scene, ray, params, result, 3)
+    after, _ = harness.samples(est, scene, ray, params, 1024, seed=3,
+                               first_sample=16 * 64)  # fmt: skip
+    np.testing.assert_allclose(tail, _luminance(after), rtol=1e-6)

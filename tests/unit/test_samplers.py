@@ -256,7 +256,10 @@ def test_run_rows_state_the_degrees_of_freedom(tmp_path):
     rows = results.read_json(out / "results.json")["results"]
     assert [r["error_dof"] for r in rows] == [7, 63]
     assert rows[0]["sampler"] == "sobol" and rows[0]["replicates"] == 8
-    assert rows[0]["n"] == 64 and rows[0]["tail_samples"] == 0
+    # the Hill check's raw samples: independent ones for the RQMC row as well (one
+    # batch of b = n = 64 here, as for the independent row)
+    assert rows[0]["n"] == 64 and rows[0]["tail_samples"] == 64
+    assert rows[1]["tail_samples"] == 64
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
     assert {"sampler", "replicates", "scramble", "error_dof"} <= set(header)
 
