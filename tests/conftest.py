@@ -55,6 +55,9 @@ def _base_seed() -> tuple[int, str]:
 
 
 BASE_SEED, SEED_MODE = _base_seed()
+if SEED_MODE == "random":
+    # pytest-xdist's workers inherit the environment: one base seed for the session
+    os.environ["MCRENDER_TEST_SEED"] = str(BASE_SEED)
 
 
 def derive_seed(name: str) -> int:
