@@ -22,18 +22,31 @@ the measured seconds.
 Throughput (the measurements behind these choices are in ``benchmarks/README.md``):
 one XLA:CPU execution keeps about one core busy (its intra-op threads mostly wait), so
 the chunks of a run execute on one thread per core, ``MAX_WORKERS`` at most:
-concurrent chunks ran faster than the same chunks in turn, with less CPU time.  A run
-with fewer chunks than cores has its chunks split (down to 32 samples a lane).
+concurrent chunks ran faster than the same chunks in turn, with less CPU time.
 Defaults: 4096 lanes (the kernel's arrays stay in a core's L2 cache; more lanes ran
 slower at record_depth 8), chunks of 2^20 samples (large enough that few lanes idle
 while the last paths of a chunk finish).
+
+Same bits on any machine (issue 14): the chunks form a grid that is a fixed function
+of the run (:func:`grid`: a run of fewer than ``GRID`` chunks has them split, down
+to 32 samples a lane, however many cores there are), each chunk a fixed function of
+its addresses, and the chunks are merged in grid order by a fixed tree
+(:class:`_Fold`).  Threads, local devices (:class:`_Devices`) and processes
+(:class:`Session`) only decide *who* computes a chunk, so results are bit-identical
+for any number of them.  A :class:`Session` also stores the merged state after
+chunks (checkpoint, resume) and stops a run at a deadline.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import functools
+import math
 import os
+import threading
 import time
+import zlib
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
@@ -49,7 +62,8 @@ from mcrender.sampling.streams import offset_key, split_index
 from mcrender.stats import moments as mom
 from mcrender.types import Estimator, Ray
 
-__all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count"]
+__all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count", "grid",
+           "Session", "session", "Stopped", "CheckpointMismatch"]  # fmt: skip
 
 #: Rec. 709 luminance weights: the 4th channel of every statistic is Y.
 LUMINANCE = types.LUMINANCE
@@ -59,8 +73,11 @@ DEFAULT_LANES = 1 << 12
 #: Most samples per compiled call: sample offsets inside a chunk are int32.
 MAX_CHUNK = 1 << 30
 TEAM = 8
-#: At most this many chunks run at once (see :func:`run`).
+#: At most this many chunks run at once on one device (see :func:`run`).
 MAX_WORKERS = 8
+#: A run of fewer chunks than this has them split towards this many (:func:`grid`),
+#: whatever the cores: the chunk grid never depends on the machine.
+GRID = 8
 
 _TRACES = {"chunk": 0}
 #: Tail compaction of one-lane-per-team chunks (images, see ``_Chunk``): from this
@@ -434,7 +451,7 @@ _CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 _COMPILED: dict[Any, Any] = {}
 
 
-def _compiled(kernel, static, dynamic):
+def _compiled(kernel, static, dynamic, device=None):
     leaves, treedef = jax.tree.flatten(dynamic)
     avals = tuple(
         (tuple(x.shape), jnp.dtype(x.dtype))
@@ -442,7 +459,7 @@ def _compiled(kernel, static, dynamic):
         else (np.shape(x), jnp.result_type(x))
         for x in leaves
     )
-    key = (kernel, static, treedef, avals)
+    key = (kernel, static, treedef, avals, device)
     hit = _COMPILED.get(key)
     if hit is not None:
         return hit, 0.0
@@ -476,9 +493,10 @@ class _Chunk:
     ``benchmarks/README.md``, "Tail compaction").
     """
 
-    def __init__(self, static, dynamic):
+    def __init__(self, static, dynamic, device=None):
         estimator, record_depth, group, n_queries, team = static
         self.compile_seconds = 0.0
+        self.device = device
         self.prologue = self._compile(_PROLOGUE, static, dynamic)
         carry = self.prologue.out_info
         scene, _, _, _, first, valid, seed, params = dynamic
@@ -494,7 +512,7 @@ class _Chunk:
             self.loops.append(self._compile(_LOOP, loop_static, args))
 
     def _compile(self, kernel, static, dynamic):
-        compiled, seconds = _compiled(kernel, static, dynamic)
+        compiled, seconds = _compiled(kernel, static, dynamic, self.device)
         self.compile_seconds += seconds
         return compiled
 
@@ -528,14 +546,14 @@ class _Chunk:
 
 
 def _workers() -> int:
-    """Chunks run at once: one per core on the CPU, one on an accelerator."""
+    """Chunks run at once: one per core on the CPU, one per device on accelerators."""
     if jax.default_backend() != "cpu":
-        return 1
+        return len(jax.local_devices())
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         cores = os.cpu_count() or 1
-    return max(1, min(cores, MAX_WORKERS))
+    return max(1, min(cores, MAX_WORKERS), len(jax.local_devices()))
 
 
 def _as_rays(rays: Ray) -> Ray:
@@ -557,9 +575,9 @@ def _plan(n_queries: int, n: int, chunk: int, lanes: int):
 
 
 def _split(qb, sc, group, team, lanes, parts: int):
-    """A plan of up to ``parts`` times as many chunks, when there are fewer chunks
-    than cores: each chunk's samples are split, down to 32 samples a lane, so that a
-    run of 1e6 samples of one query keeps two cores busy.
+    """A plan of up to ``parts`` times as many chunks: each chunk's samples are
+    split, down to 32 samples a lane, so that a run of 1e6 samples of one query keeps
+    several cores busy.
 
     The blocks keep their queries: an image of 64x64 pixels at 64 spp runs as two
     chunks of 32 samples of all 4096 pixels.  (Re-planning from the smaller chunk
@@ -574,6 +592,24 @@ def _split(qb, sc, group, team, lanes, parts: int):
     return qb, sc, group // team * team, team
 
 
+def grid(
+    n_queries: int, n: int, chunk: int = DEFAULT_CHUNK, lanes: int = DEFAULT_LANES
+):
+    """The canonical chunk grid of a run: (queries per block, samples per chunk,
+    lanes per query, lanes per team).
+
+    A fixed function of the run's size and ``chunk``/``lanes``, never of the cores,
+    devices or processes that execute it: a run of fewer than :data:`GRID` chunks
+    always has them split towards ``GRID`` (:func:`_split`), so the chunks, and with
+    them every bit of the merged statistics, are the same on any machine layout.
+    """
+    qb, sc, group, team = _plan(n_queries, n, chunk, lanes)
+    n_tasks = -(-n_queries // qb) * -(-n // sc)
+    if n_tasks < GRID:
+        qb, sc, group, team = _split(qb, sc, group, team, lanes, -(-GRID // n_tasks))
+    return qb, sc, group, team
+
+
 def _check(n: int, record_depth: int) -> None:
     if int(n) != n or n < 1:
         raise ValueError(f"the number of samples must be an integer >= 1, got {n}")
@@ -583,21 +619,299 @@ def _check(n: int, record_depth: int) -> None:
 
 def _tasks(n_queries: int, n: int, qb: int, sc: int, scene, rays: Ray, seed, params):
     """The chunks of a run, in merge order: (block, queries in it, samples in the
-    chunk, kernel arguments).  The first sample of a chunk is a 64-bit index, passed
-    as its (high, low) uint32 words: a run may take more than 2^32 samples.
-    ``seed`` is the run's :class:`~mcrender.sampling.streams.StreamSeed`."""
-    tasks = []
-    for b, q0 in enumerate(range(0, n_queries, qb)):
-        nq = min(qb, n_queries - q0)
+    chunk, kernel arguments).  Sample-major: every block takes samples [s0, s0 + sc)
+    before any takes the next ones, so a prefix of the chunks (a run stopped at a
+    time limit) holds nearly the same count of every query.  The first sample of a
+    chunk is a 64-bit index, passed as its (high, low) uint32 words: a run may take
+    more than 2^32 samples.  ``seed`` is the run's
+    :class:`~mcrender.sampling.streams.StreamSeed`."""
+    blocks = []
+    for q0 in range(0, n_queries, qb):
         idx = np.minimum(np.arange(q0, q0 + qb), n_queries - 1)
-        block = Ray(rays.origin[idx], rays.direction[idx])
-        ids = jnp.asarray(idx, jnp.uint32)
-        for s0 in range(0, n, sc):
-            ns = min(sc, n - s0)
+        blocks.append((min(qb, n_queries - q0), Ray(rays.origin[idx],
+                       rays.direction[idx]), jnp.asarray(idx, jnp.uint32)))  # fmt: skip
+    tasks = []
+    for s0 in range(0, n, sc):
+        ns = min(sc, n - s0)
+        for b, (nq, block, ids) in enumerate(blocks):
             dynamic = (scene, block, ids, np.int32(nq), split_index(s0),
                        np.int32(ns), seed, params)  # fmt: skip
             tasks.append((b, nq, ns, dynamic))
     return tasks
+
+
+# --- Sessions: processes, checkpoints, time limits ----------------------------------
+
+
+class Stopped(Exception):
+    """A run stopped at a chunk boundary, its deadline passed; what it had is in the
+    session's store (``samples`` of ``total`` done)."""
+
+    def __init__(self, samples: int, total: int):
+        super().__init__(
+            f"stopped at the time limit after {samples} of {total} samples"
+        )
+        self.samples, self.total = samples, total
+
+
+class CheckpointMismatch(ValueError):
+    """The stored state is not that of this run (another config, seed or plan)."""
+
+
+class Session:
+    """How :func:`run` executes: on how many processes, with what store and deadline.
+
+    Every field is optional; the default session is one process, nothing stored.
+
+    * ``exchange``: the processes of a distributed job (:mod:`mcrender.distributed`):
+      ``index`` and ``count``, ``put(key, arrays)`` and ``first(keys) -> (key,
+      arrays)``, which waits for the first of ``keys`` that is set.  Chunk ``i`` of a
+      run is computed by process ``i % count`` and published; every process merges
+      all chunks in grid order, so all hold the same bits.
+    * ``store``: the checkpoint (:mod:`mcrender.io.checkpoint`): ``load() -> (meta,
+      arrays) | None`` and ``save(meta, arrays)``.  Process 0 saves the merged
+      statistics of every finished call and of the chunks of the current one,
+      at most every ``every`` seconds and when a deadline stops it.  A session made
+      from a loaded state replays it: the finished calls return their stored results,
+      the current one goes on after its stored chunks (the same bits as a run never
+      stopped: the merge is a fixed function of the grid, :class:`_Fold`).
+    * ``deadline``: a :func:`time.monotonic` time after which process 0 stops the run
+      at the next chunk boundary (:class:`Stopped`, in every process).
+
+    The harness does no I/O itself: the store and the exchange are given to it.
+    """
+
+    def __init__(self, exchange=None, store=None, deadline: float | None = None,
+                 every: float = 0.0):  # fmt: skip
+        self.exchange, self.store, self.deadline = exchange, store, deadline
+        self.every = float(every)
+        self.index = 0 if exchange is None else int(exchange.index)
+        self.count = 1 if exchange is None else int(exchange.count)
+        loaded = None if store is None else store.load()
+        self.meta, self.arrays = loaded or ({"calls": [], "current": None}, {})
+        self.calls = 0
+        self._saved_at = -math.inf
+
+    def _begin(self, fingerprint: str):
+        """This call's number, and its stored result or state (None if not stored)."""
+        call = self.calls
+        self.calls += 1
+        done = self.meta["calls"]
+        current = self.meta["current"]
+        if call < len(done):
+            self._match(call, done[call], fingerprint)
+            return call, _result_from(self.arrays, f"call{call}."), None
+        if current is not None and current["call"] == call:
+            self._match(call, current["fingerprint"], fingerprint)
+            return call, None, current
+        return call, None, None
+
+    @staticmethod
+    def _match(call: int, stored: str, fingerprint: str) -> None:
+        if stored != fingerprint:
+            raise CheckpointMismatch(
+                f"the checkpoint is not of this run: its harness call {call} was "
+                f"{stored}, this run's is {fingerprint}"
+            )
+
+    def _save(self, force: bool = False) -> None:
+        if self.store is None or self.index != 0:
+            return
+        now = time.monotonic()
+        if force or now - self._saved_at >= self.every:
+            self.store.save(self.meta, self.arrays)
+            self._saved_at = now
+
+    def _progress(self, call, fingerprint, fold, done, seconds, busy, samples, total):
+        """Record the state of the current call after ``done`` chunks."""
+        self.arrays = {k: v for k, v in self.arrays.items()
+                       if not k.startswith("current.")}  # fmt: skip
+        self.arrays.update(fold.arrays("current."))
+        self.arrays["current.busy"] = np.asarray(busy, np.float64)
+        self.meta["current"] = {
+            "call": call, "fingerprint": fingerprint, "done": done,
+            "seconds": seconds, "samples": samples, "total": total,
+        }  # fmt: skip
+
+    def _finish(self, call: int, fingerprint: str, result: RunResult) -> None:
+        self.arrays = {k: v for k, v in self.arrays.items()
+                       if not k.startswith("current.")}  # fmt: skip
+        self.arrays.update(_result_arrays(result, f"call{call}."))
+        self.meta["calls"].append(fingerprint)
+        self.meta["current"] = None
+        self._save()
+
+    def _late(self) -> bool:
+        return self.deadline is not None and time.monotonic() >= self.deadline
+
+
+_DEFAULT = Session()
+_SESSION: contextvars.ContextVar[Session] = contextvars.ContextVar(
+    "mcrender_harness_session", default=_DEFAULT
+)
+
+
+@contextlib.contextmanager
+def session(s: Session):
+    """Run every :func:`run` inside the block in session ``s``."""
+    token = _SESSION.set(s)
+    try:
+        yield s
+    finally:
+        _SESSION.reset(token)
+
+
+def _fingerprint(estimator, scene, rays, params, n, seed, record_depth, plan) -> str:
+    """What makes a call's chunks what they are, in one line (a stored state must
+    match it): sizes, plan, seed, estimator, and a CRC of every array."""
+    crc = 0
+    for leaf in jax.tree.leaves((scene, rays, params, seed)):
+        crc = zlib.crc32(np.ascontiguousarray(np.asarray(leaf)).tobytes(), crc)
+    q = rays.origin.shape[0]
+    return (f"{estimator.name} queries={q} n={n} depth={record_depth} "
+            f"plan={'/'.join(map(str, plan))} crc={crc:08x}")  # fmt: skip
+
+
+# --- The merge: a fixed tree over the grid ------------------------------------------
+
+_PART_MOMENTS = 4  # estimate, per_bounce, rays, path_length; then the roulette count
+
+
+def _merge_parts(a, b):
+    return tuple(mom.merge(x, y) for x, y in zip(a[:4], b[:4], strict=True)) + (
+        a[4] + b[4],
+    )
+
+
+class _Fold:
+    """The merged statistics of each block's chunks, taken in grid order.
+
+    A binary counter per block: a chunk enters at level 0, and two entries of equal
+    level merge into one of the next (earlier chunks on the left), so the tree of
+    merges is a fixed function of the number of chunks, its depth (and the float64
+    rounding) grows as log2 of it, and the state of a run is at most log2(chunks)
+    entries a block.  :meth:`arrays` and :meth:`from_arrays` make that state data.
+    """
+
+    def __init__(self, n_blocks: int):
+        self.stacks: list[list] = [[] for _ in range(n_blocks)]
+
+    def add(self, block: int, parts) -> None:
+        stack = self.stacks[block]
+        level = 0
+        while stack and stack[-1][0] == level:
+            _, left = stack.pop()
+            parts = _merge_parts(left, parts)
+            level += 1
+        stack.append((level, parts))
+
+    def result(self, block: int):
+        stack = self.stacks[block]
+        acc = stack[-1][1]
+        for _, left in reversed(stack[:-1]):
+            acc = _merge_parts(left, acc)
+        return acc
+
+    def arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        out = {}
+        for b, stack in enumerate(self.stacks):
+            for j, (level, parts) in enumerate(stack):
+                key = f"{prefix}b{b}.{j}."
+                out[key + "level"] = np.asarray(level)
+                out.update(_parts_arrays(parts, key))
+        return out
+
+    @classmethod
+    def from_arrays(cls, n_blocks: int, arrays, prefix: str) -> _Fold:
+        fold = cls(n_blocks)
+        for b in range(n_blocks):
+            j = 0
+            while f"{prefix}b{b}.{j}.level" in arrays:
+                key = f"{prefix}b{b}.{j}."
+                fold.stacks[b].append(
+                    (int(arrays[key + "level"]), _parts_from(arrays, key))
+                )
+                j += 1
+        return fold
+
+
+def _parts_arrays(parts, key: str) -> dict[str, np.ndarray]:
+    out = {f"{key}{i}": np.stack([np.asarray(f, np.float64) for f in m])
+           for i, m in enumerate(parts[:_PART_MOMENTS])}  # fmt: skip
+    out[f"{key}rr"] = np.asarray(parts[4], np.float64)
+    return out
+
+
+def _parts_from(arrays, key: str):
+    ms = tuple(mom.Moments(*np.asarray(arrays[f"{key}{i}"], np.float64))
+               for i in range(_PART_MOMENTS))  # fmt: skip
+    return ms + (np.asarray(arrays[f"{key}rr"], np.float64),)
+
+
+def _result_arrays(res: RunResult, key: str) -> dict[str, np.ndarray]:
+    parts = (res.estimate, res.per_bounce, res.rays, res.path_length,
+             res.terminated_by_rr)  # fmt: skip
+    out = _parts_arrays(parts, key)
+    out[key + "scalars"] = np.asarray(
+        [res.n, res.seconds, res.compile_seconds, res.lane_occupancy], np.float64
+    )
+    return out
+
+
+def _result_from(arrays, key: str) -> RunResult:
+    est, pb, ray_s, len_s, rr = _parts_from(arrays, key)
+    n, seconds, compile_seconds, occupancy = (float(x) for x in arrays[key + "scalars"])
+    return RunResult(est, pb, ray_s, len_s, rr, int(n), seconds, compile_seconds,
+                     occupancy)  # fmt: skip
+
+
+# --- Running a call -----------------------------------------------------------------
+
+
+def _chunk_parts(out, qb: int, tpg: int):
+    """A chunk's kernel output -> its (estimate, per_bounce, rays, path_length,
+    roulette count) on the host, in float64, and its lane occupancy."""
+    (est_s, pb_s, aux_s), (count, n_rr), occupancy = out
+    count = np.asarray(count)
+    est = _host_moments(count, est_s, tpg)
+    if pb_s is None:
+        pb = est
+    else:
+        pb = _host_moments(count, pb_s, tpg)
+        pb = mom.Moments(*(f.reshape(qb, -1, 4) for f in pb))
+    aux = _host_moments(count, aux_s, tpg)
+    ray_s = mom.Moments(*(f[:, 0] for f in aux))
+    len_s = mom.Moments(*(f[:, 1] for f in aux))
+    rr = np.asarray(n_rr, np.float64).reshape(qb, tpg).sum(axis=1)
+    return (est, pb, ray_s, len_s, rr), float(occupancy)
+
+
+class _Devices:
+    """The chunk programs on every local device (one compilation each); the m-th
+    chunk a process runs goes to device m % D.  Every device runs the same program,
+    so which one runs a chunk does not change its bits."""
+
+    def __init__(self, static, dynamic):
+        self.devices = jax.local_devices()
+        scene, *_, seed, params = dynamic
+        self.shared = [jax.device_put((scene, seed, params), device)
+                       for device in self.devices]  # fmt: skip
+
+        def build(d):
+            return _Chunk(static, self._on(d, dynamic), self.devices[d])
+
+        self.programs = [build(d) for d in range(len(self.devices))]
+        self.compile_seconds = sum(p.compile_seconds for p in self.programs)
+
+    def _on(self, d: int, dynamic):
+        scene, seed, params = self.shared[d]
+        _, block, ids, nq, first, ns, _, _ = dynamic
+        moved = jax.device_put((block, ids, nq, first, ns), self.devices[d])
+        return (scene, *moved, seed, params)
+
+    def __call__(self, m: int, dynamic):
+        d = m % len(self.devices)
+        return self.programs[d](self._on(d, dynamic))
 
 
 def run(
@@ -615,6 +929,12 @@ def run(
     replicates: int = 0,
 ) -> RunResult:
     """Take ``n`` samples of ``estimator`` for each query ray; return their statistics.
+
+    The chunks of the run are a fixed grid (:func:`grid`), merged in float64 in a
+    fixed order (:class:`_Fold`), whoever computes them: the results are the same
+    bits on any number of cores, local devices (each runs its share of the chunks)
+    and processes (the current :class:`Session`, which may also store the run's
+    state and stop it at a deadline).
 
     Args:
         estimator: any :class:`~mcrender.types.Estimator`.
@@ -635,6 +955,10 @@ def run(
             randomised QMC: R independent randomisations of ``n`` points each
             (:func:`run_replicated`), whose statistics are those of the R
             replicate means.
+
+    Raises:
+        Stopped: the session's deadline passed (the state is in its store).
+        CheckpointMismatch: the session's stored state is of another run.
     """
     if replicates:
         return run_replicated(
@@ -646,77 +970,145 @@ def run(
     seed = streams.stream_seed(_seed_word(seed), n, stream)
     rays = _as_rays(rays)
     n_queries = rays.origin.shape[0]
-    workers = _workers()
-    qb, sc, group, team = _plan(n_queries, n, chunk, lanes)
-    n_tasks = -(-n_queries // qb) * -(-n // sc)
-    if n_tasks < workers:
-        # fewer chunks than cores: split them
-        qb, sc, group, team = _split(qb, sc, group, team, lanes, -(-workers // n_tasks))
+    qb, sc, group, team = plan = grid(n_queries, n, chunk, lanes)
+    sess = _SESSION.get()
+    fingerprint = _fingerprint(estimator, scene, rays, params, n, seed,
+                               record_depth, plan)  # fmt: skip
+    call, stored, current = sess._begin(fingerprint)
+    if stored is not None:
+        if on_chunk is not None:
+            on_chunk(n_queries * n)
+        return stored
     static = (estimator, int(record_depth), group, qb, team)
     tasks = _tasks(n_queries, n, qb, sc, scene, rays, seed, params)
-    chunk_programs = _Chunk(static, tasks[0][3])
-    compile_seconds = chunk_programs.compile_seconds
-
-    def execute(dynamic):
-        out = chunk_programs(dynamic)
-        return out, time.perf_counter()
-
-    workers = min(workers, len(tasks))
-    pool = ThreadPoolExecutor(workers) if workers > 1 else None
-    start = time.perf_counter()
-    if pool is None:
-        results = (execute(task[3]) for task in tasks)
-    else:
-        results = (f.result() for f in [pool.submit(execute, t[3]) for t in tasks])
-    tpg = group // team
-    parts: list[list] = [[] for _ in range(-(-n_queries // qb))]
-    busy = []
-    end = start
-    try:
-        for (b, nq, ns, _), ((stats, counts, occupancy), done_at) in zip(
-            tasks, results, strict=True
-        ):
-            end = max(end, done_at)
-            busy.append(float(occupancy))
-            count, n_rr = (np.asarray(c) for c in counts)
-            est_s, pb_s, aux_s = stats
-            est = _host_moments(count, est_s, tpg)
-            if pb_s is None:
-                pb = est
-            else:
-                pb = _host_moments(count, pb_s, tpg)
-                pb = mom.Moments(*(f.reshape(qb, -1, 4) for f in pb))
-            aux = _host_moments(count, aux_s, tpg)
-            ray_s = mom.Moments(*(f[:, 0] for f in aux))
-            len_s = mom.Moments(*(f[:, 1] for f in aux))
-            rr = np.asarray(n_rr, np.float64).reshape(qb, tpg).sum(axis=1)
-            parts[b].append((est, pb, ray_s, len_s, rr))
-            if on_chunk is not None:
-                on_chunk(nq * ns)
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+    n_blocks = -(-n_queries // qb)
+    first, fold, busy, before = 0, _Fold(n_blocks), [], 0.0
+    if current is not None:
+        first, before = int(current["done"]), float(current["seconds"])
+        fold = _Fold.from_arrays(n_blocks, sess.arrays, "current.")
+        busy = list(np.asarray(sess.arrays["current.busy"], np.float64))
+        if on_chunk is not None:
+            on_chunk(sum(t[1] * t[2] for t in tasks[:first]))
+    programs = _Devices(static, tasks[0][3])
+    layout = (qb, group // team)
+    stats, start = _execute(sess, call, tasks, first, programs, fold, busy, layout,
+                            on_chunk, fingerprint, before)  # fmt: skip
+    end, occupancy = stats
     blocks = []
-    for b, block_parts in enumerate(parts):
+    for b in range(n_blocks):
         nq = min(qb, n_queries - b * qb)
-        merged = [mom.merge_all([p[i] for p in block_parts]) for i in range(4)]
-        rr = sum(p[4] for p in block_parts)
-        blocks.append([_head(m, nq) for m in merged] + [rr[:nq]])
+        merged = fold.result(b)
+        blocks.append([_head(m, nq) for m in merged[:4]] + [merged[4][:nq]])
     fields = [_concat([b[i] for b in blocks]) for i in range(4)]
     per_bounce = fields[1]
     if record_depth == 1:
         per_bounce = mom.Moments(*(np.asarray(f)[:, None] for f in fields[0]))
-    return RunResult(
+    result = RunResult(
         estimate=fields[0],
         per_bounce=per_bounce,
         rays=fields[2],
         path_length=fields[3],
         terminated_by_rr=np.concatenate([b[4] for b in blocks]) / n,
         n=int(n),
-        seconds=end - start,
-        compile_seconds=compile_seconds,
-        lane_occupancy=float(np.mean(busy)),
+        seconds=before + end - start,
+        compile_seconds=programs.compile_seconds,
+        lane_occupancy=occupancy,
     )
+    sess._finish(call, fingerprint, result)
+    return result
+
+
+def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
+             fingerprint, before):  # fmt: skip
+    """Run this process's chunks of ``tasks[first:]`` and fold every chunk (its own
+    and the others') into ``fold`` in grid order; return ((end time, mean lane
+    occupancy), start time)."""
+    qb, tpg = layout
+    p, count, exchange = sess.index, sess.count, sess.exchange
+    tag = f"c{call}"
+    mine = [i for i in range(first, len(tasks)) if i % count == p]
+    stop = threading.Event()
+    total = sum(t[1] * t[2] for t in tasks)
+
+    def execute(m, i):
+        if stop.is_set():
+            return None
+        parts, occupancy = _chunk_parts(programs(m, tasks[i][3]), qb, tpg)
+        if exchange is not None:
+            exchange.put(f"{tag}/t{i}", _payload(parts, occupancy))
+        return parts, occupancy, time.perf_counter()
+
+    workers = min(_workers(), max(1, len(mine)))
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    start = time.perf_counter()
+    end = start
+    futures = {}
+    if pool is not None:
+        futures = {i: pool.submit(execute, m, i) for m, i in enumerate(mine)}
+    order = {i: m for m, i in enumerate(mine)}
+    done_samples = sum(t[1] * t[2] for t in tasks[:first])
+    try:
+        if sess.index == 0 and first < len(tasks) and sess._late():
+            _stop(sess, call, fingerprint, fold, first, before, busy, done_samples,
+                  total, exchange, tag)  # fmt: skip
+        for i in range(first, len(tasks)):
+            b, nq, ns, _ = tasks[i]
+            if i % count == p:
+                got = futures[i].result() if pool is not None else execute(order[i], i)
+                parts, occupancy, finished = got
+                end = max(end, finished)
+            else:
+                key, data = exchange.first([f"{tag}/t{i}", f"{tag}/end"])
+                if key.endswith("/end"):
+                    raise Stopped(int(data["samples"]), total)
+                parts, occupancy = _unpayload(data)
+                end = time.perf_counter()
+            fold.add(b, parts)
+            busy.append(occupancy)
+            done_samples += nq * ns
+            if on_chunk is not None:
+                on_chunk(nq * ns)
+            if sess.index != 0:
+                continue
+            seconds = before + end - start
+            sess._progress(call, fingerprint, fold, i + 1, seconds, busy,
+                           done_samples, total)  # fmt: skip
+            if i + 1 < len(tasks) and sess._late():
+                _stop(sess, call, fingerprint, fold, i + 1, before + end - start,
+                      busy, done_samples, total, exchange, tag)  # fmt: skip
+            sess._save()
+        if exchange is not None:
+            if p == 0:
+                exchange.put(f"{tag}/end", {"samples": np.asarray(total)})
+            else:
+                _, data = exchange.first([f"{tag}/end"])
+                if int(data["samples"]) < total:
+                    raise Stopped(int(data["samples"]), total)
+    finally:
+        stop.set()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return (end, float(np.mean(busy))), start
+
+
+def _stop(sess, call, fingerprint, fold, done, seconds, busy, samples, total,
+          exchange, tag):  # fmt: skip
+    """Process 0 at a passed deadline: store the state, tell the others, stop."""
+    sess._progress(call, fingerprint, fold, done, seconds, busy, samples, total)
+    sess._save(force=True)
+    if exchange is not None:
+        exchange.put(f"{tag}/end", {"samples": np.asarray(samples)})
+    raise Stopped(samples, total)
+
+
+def _payload(parts, occupancy) -> dict[str, np.ndarray]:
+    out = _parts_arrays(parts, "")
+    out["occupancy"] = np.asarray(occupancy, np.float64)
+    return out
+
+
+def _unpayload(arrays):
+    return _parts_from(arrays, ""), float(arrays["occupancy"])
 
 
 def _seed_word(seed) -> int:
