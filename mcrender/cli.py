@@ -20,6 +20,8 @@ from pathlib import Path
 __all__ = ["main"]
 
 EXIT_BAD_INPUT = 2
+#: ``--time-limit`` stopped the run: the checkpoint holds it, ``--resume`` goes on.
+EXIT_INCOMPLETE = 3
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 128 + signal.SIGTERM
 #: Largest preview exposure in stops: 2**100 already saturates every pixel > 1e-30.
@@ -28,6 +30,73 @@ MAX_EXPOSURE = 100.0
 
 class _BadInput(Exception):
     pass
+
+
+class _Incomplete(Exception):
+    pass
+
+
+#: This process's place in a multi-process job (:mod:`mcrender.distributed`), or None.
+_EXCHANGE = None
+#: Flags that change how a job runs, not its results (left out of its identity).
+_JOB_FLAGS = {"command", "processes", "coordinator", "num_processes", "process_id",
+              "distributed", "resume", "time_limit", "checkpoint_every", "quiet",
+              "out", "output"}  # fmt: skip
+
+
+class _Job:
+    """The computing part of ``run``, ``render`` and ``calibrate``: its harness
+    session (processes, checkpoint, time limit).  Only the ``writer`` (process 0)
+    shows progress and writes; a time limit becomes :class:`_Incomplete`."""
+
+    def __init__(self, args, command: str, output, config_text: str, seed):
+        from mcrender.io import checkpoint
+
+        self.args, self.exchange = args, _EXCHANGE
+        self.writer = self.exchange is None or self.exchange.index == 0
+        settings = {k: v for k, v in vars(args).items() if k not in _JOB_FLAGS}
+        self.store = checkpoint.Store(
+            checkpoint.checkpoint_path(output),
+            checkpoint.identity(command, config_text, seed, settings),
+            args.resume,
+        )
+        if self.writer:
+            self.store.check_fresh()  # before any work
+
+    @property
+    def quiet(self) -> bool:
+        return self.args.quiet or not self.writer
+
+    def __enter__(self):
+        import time
+
+        from mcrender import distributed
+        from mcrender.stats import harness
+
+        limit = self.args.time_limit
+        deadline = None if limit is None else time.monotonic() + limit
+        store = distributed.shared_store(self.exchange, self.store)
+        sess = harness.Session(self.exchange, store, deadline,
+                               self.args.checkpoint_every)  # fmt: skip
+        self._context = harness.session(sess)
+        self._context.__enter__()
+        return self
+
+    def __exit__(self, kind, err, tb):
+        from mcrender.stats import harness
+
+        self._context.__exit__(kind, err, tb)
+        if isinstance(err, harness.Stopped):
+            raise _Incomplete(
+                f"{err} of the current harness run; the merged statistics are in "
+                f"{self.store.path}; continue with the same command and --resume"
+            ) from None
+        return False
+
+    def done(self) -> None:
+        """The outputs are written: the checkpoint is no longer needed."""
+        if self.writer:
+            self.store.remove()
 
 
 class _Terminated(KeyboardInterrupt):
@@ -129,6 +198,61 @@ def _add_overrides(parser, samples_type, quiet: bool = True) -> None:
         )
 
 
+def _positive_real(text: str) -> float:
+    value = _real(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _add_job_flags(parser) -> None:
+    """Processes, hosts, checkpoint and time limit (``run``, ``render``,
+    ``calibrate``): the results are the same bits whatever the processes."""
+    group = parser.add_argument_group("processes, checkpoint and time limit")
+    group.add_argument(
+        "--processes", type=_positive_int, default=1, metavar="N",
+        help="run as N worker processes on this machine (loopback)",
+    )  # fmt: skip
+    group.add_argument(
+        "--coordinator", default=None, metavar="HOST:PORT",
+        help="join a multi-host job: the address of process 0 (with "
+        "--num-processes and --process-id)",
+    )  # fmt: skip
+    group.add_argument(
+        "--num-processes",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="processes of the multi-host job",
+    )
+    group.add_argument(
+        "--process-id",
+        type=_integer(0),
+        default=None,
+        metavar="I",
+        help="this process's index in the job (0 writes the outputs)",
+    )
+    group.add_argument(
+        "--distributed", action="store_true",
+        help="join a multi-host job found by JAX's cluster auto-detection "
+        "(SLURM, Open MPI, ...)",
+    )  # fmt: skip
+    group.add_argument(
+        "--resume", action="store_true",
+        help="continue an interrupted run from its checkpoint (OUTPUT.checkpoint.npz)",
+    )  # fmt: skip
+    group.add_argument(
+        "--time-limit", type=_positive_real, default=None, metavar="SECONDS",
+        help="stop at the first chunk boundary after SECONDS and write the "
+        "checkpoint (exit status 3); --resume goes on",
+    )  # fmt: skip
+    group.add_argument(
+        "--checkpoint-every", type=_positive_real, default=10.0, metavar="SECONDS",
+        help="write the checkpoint after a chunk when this long has passed since "
+        "the last write (0: after every chunk)",
+    )  # fmt: skip
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="mcrender",
@@ -158,6 +282,7 @@ def _parser() -> argparse.ArgumentParser:
         "only if it holds a previous mcrender output",
     )
     _add_overrides(run, samples_type)
+    _add_job_flags(run)
 
     render = sub.add_parser(
         "render",
@@ -205,6 +330,7 @@ def _parser() -> argparse.ArgumentParser:
         f"[-{MAX_EXPOSURE:g}, {MAX_EXPOSURE:g}]",
     )  # fmt: skip
     render.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    _add_job_flags(render)
 
     test = sub.add_parser(
         "test",
@@ -251,6 +377,7 @@ def _parser() -> argparse.ArgumentParser:
         help="output directory (default: runs/calibrate/<name>)",
     )
     calibrate.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    _add_job_flags(calibrate)
 
     compare = sub.add_parser(
         "compare",
@@ -460,15 +587,19 @@ def _render(args) -> int:
     from tqdm import tqdm
 
     total = cam.width * cam.height * args.spp
-    with tqdm(
-        total=total,
-        unit="path",
-        unit_scale=True,
-        disable=args.quiet or None,
-        desc="render",
-        file=sys.stderr,
-        leave=False,
-    ) as bar:
+    job = _Job(args, "render", out, "", args.seed)
+    with (
+        tqdm(
+            total=total,
+            unit="path",
+            unit_scale=True,
+            disable=job.quiet or None,
+            desc="render",
+            file=sys.stderr,
+            leave=False,
+        ) as bar,
+        job,
+    ):
         image = render(
             estimator,
             loaded.scene,
@@ -480,6 +611,8 @@ def _render(args) -> int:
             stream=sampler.build(),
             replicates=sampler.replicates,
         )
+    if not job.writer:
+        return 0
     attributes = {
         "mcrender_version": __version__,
         "scene": str(args.scene),
@@ -495,10 +628,10 @@ def _render(args) -> int:
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     images.write_exr_and_preview(out, image, attributes, exposure=args.exposure)
+    job.done()
     mean = image.rgb.reshape(-1, 3).mean(axis=0)
     print(
-        f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {label}, "
-        f"{described}"
+        f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {label}, {described}"
     )
     print(
         f"  {image.seconds:.2f} s (+{image.compile_seconds:.1f} s compile), "
@@ -523,25 +656,32 @@ def embedded_configs() -> list[str]:
 def _run(args) -> int:
     from tqdm import tqdm
 
-    from mcrender import studies
+    from mcrender import config, studies
     from mcrender.io import results
 
     cfg = studies.load(args.config).with_overrides(args.samples, args.seed)
     study = studies.build(cfg)
     out_dir = args.out if args.out is not None else Path("runs") / cfg.name
     results.check_output_dir(out_dir, "output folder")  # before any work
-    with tqdm(
-        total=study.total_samples(cfg),
-        unit="sample",
-        unit_scale=True,
-        disable=args.quiet or None,
-        desc=cfg.name,
-        file=sys.stderr,
-        leave=False,
-    ) as bar:
+    job = _Job(args, "run", out_dir, config.to_toml(cfg.raw), cfg.seed)
+    with (
+        tqdm(
+            total=study.total_samples(cfg),
+            unit="sample",
+            unit_scale=True,
+            disable=job.quiet or None,
+            desc=cfg.name,
+            file=sys.stderr,
+            leave=False,
+        ) as bar,
+        job,
+    ):
         result = study.run(cfg, on_samples=bar.update)
+    if not job.writer:
+        return 0
     with results.atomic_directory(out_dir, "run") as tmp:
         written = study.write(result, tmp)
+    job.done()
     print(study.report(result))
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0
@@ -602,7 +742,7 @@ def _test(args) -> int:
 def _calibrate(args) -> int:
     from tqdm import tqdm
 
-    from mcrender import studies
+    from mcrender import config, studies
     from mcrender.io import results
     from mcrender.studies import calibration
 
@@ -624,12 +764,16 @@ def _calibrate(args) -> int:
     total = study.total_samples(cfg)
     if total == 0:
         raise _BadInput(f"{cfg.source}: no analytic scene to calibrate on")
+    job = _Job(args, "calibrate", out_dir, config.to_toml(cfg.raw), args.seed)
     with tqdm(total=total, unit="sample", unit_scale=True,
-              disable=args.quiet or None, desc=f"calibrate {cfg.name}",
-              file=sys.stderr, leave=False) as bar:  # fmt: skip
+              disable=job.quiet or None, desc=f"calibrate {cfg.name}",
+              file=sys.stderr, leave=False) as bar, job:  # fmt: skip
         res = study.run(cfg, on_samples=bar.update)
+    if not job.writer:
+        return 0
     with results.atomic_directory(out_dir, "calibrate") as tmp:
         written = study.write(res, tmp)
+    job.done()
     print(study.report(res))
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0
@@ -739,10 +883,12 @@ def _on_sigterm(signum, frame):
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; return the exit status (2: bad input, nothing done)."""
     from mcrender.config import ConfigError
+    from mcrender.io.checkpoint import CheckpointError
     from mcrender.io.exr import ImageError
     from mcrender.io.results import OutputError
     from mcrender.plugins import PluginError
     from mcrender.scenes import SceneError
+    from mcrender.stats.harness import CheckpointMismatch
 
     commands = {"run": _run, "render": _render, "test": _test, "compare": _compare,
                 "calibrate": _calibrate, "plugins": _plugins}  # fmt: skip
@@ -752,15 +898,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     args = parser.parse_args(argv)
+    if getattr(args, "processes", 1) > 1:
+        return _launch(argv, args)
     if args.command in _COMPUTING:
         compilation_cache()
     previous = _install(signal.SIGTERM, _on_sigterm)
     try:
+        _join(args)
         return commands[args.command](args)
     except (_BadInput, ConfigError, SceneError, ImageError, OutputError,
-            PluginError) as err:  # fmt: skip
+            PluginError, CheckpointError, CheckpointMismatch) as err:  # fmt: skip
         print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except _Incomplete as err:
+        if _EXCHANGE is None or _EXCHANGE.index == 0:
+            print(f"mcrender: {_printable(str(err))}", file=sys.stderr)
+        return EXIT_INCOMPLETE
     except _Terminated:
         print("mcrender: terminated; nothing was written", file=sys.stderr)
         return EXIT_TERMINATED
@@ -770,6 +923,46 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _launch(argv, args) -> int:
+    """``--processes N``: the same command as N workers on this machine."""
+    from mcrender import distributed
+
+    if args.coordinator or args.num_processes or args.process_id is not None:
+        message = ("--processes starts its own workers: give it without "
+                   "--coordinator, --num-processes and --process-id")  # fmt: skip
+        print(f"mcrender: error: {message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    argv = list(sys.argv[1:] if argv is None else argv)
+    rest, skip = [], False
+    for item in argv:
+        if skip:
+            skip = False
+        elif item == "--processes":
+            skip = True
+        elif not item.startswith("--processes="):
+            rest.append(item)
+    return distributed.launch(rest, args.processes)
+
+
+def _join(args) -> None:
+    """Join a multi-process job when the flags ask for one (sets ``_EXCHANGE``)."""
+    global _EXCHANGE
+    wanted = (getattr(args, "coordinator", None), getattr(args, "num_processes", None),
+              getattr(args, "process_id", None))  # fmt: skip
+    if not getattr(args, "distributed", False) and all(w is None for w in wanted):
+        return
+    if not getattr(args, "distributed", False) and any(w is None for w in wanted):
+        raise _BadInput(
+            "a multi-host job needs --coordinator, --num-processes and --process-id "
+            "together (or --distributed for JAX's auto-detection)"
+        )
+    if wanted[2] is not None and wanted[1] is not None and wanted[2] >= wanted[1]:
+        raise _BadInput(f"--process-id must be < --num-processes, got {wanted[2]}")
+    from mcrender import distributed
+
+    _EXCHANGE = distributed.initialize(*wanted)
 
 
 def _install(signum, handler):

@@ -42,7 +42,6 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import functools
-import math
 import os
 import threading
 import time
@@ -690,7 +689,7 @@ class Session:
         loaded = None if store is None else store.load()
         self.meta, self.arrays = loaded or ({"calls": [], "current": None}, {})
         self.calls = 0
-        self._saved_at = -math.inf
+        self._saved_at = time.monotonic()
 
     def _begin(self, fingerprint: str):
         """This call's number, and its stored result or state (None if not stored)."""

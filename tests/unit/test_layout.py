@@ -2,7 +2,7 @@
 its own (imports inside functions included), parsed from the source with ``ast``.
 
 Floors, bottom up (STYLE.md §1): types, schema, sampling, geometry; scenes,
-termination; estimators; stats; config, plugins, rows, io, render; runner, studies;
+termination; estimators; stats; config, plugins, rows, io, render, distributed; runner, studies;
 cli.  A package's ``__init__`` may import its own modules.
 """
 
@@ -34,6 +34,7 @@ FLOORS = {
     "mcrender.rows": 5,
     "mcrender.io": 5,
     "mcrender.render": 5,
+    "mcrender.distributed": 5,
     "mcrender.runner": 6,
     "mcrender.studies": 6,
     "mcrender.cli": 7,
