@@ -2,9 +2,9 @@
 
 Every process of a job runs the same command.  The harness gives chunk ``i`` of each
 run to process ``i % N`` (:class:`mcrender.stats.harness.Session`); a process
-publishes the float64 statistics of each chunk it computed, and every process merges
-all the chunks in grid order, so all of them hold the same bits, and the same bits as
-one process would.
+publishes the float64 statistics of each chunk it computed, process 0 merges all the
+chunks in grid order and publishes the merged statistics, which every process then
+returns: all of them hold the same bits, and the same bits as one process would.
 
 Transport: the key-value store of JAX's coordination service
 (``jax._src.distributed.global_state.client``), not XLA collectives.  The chunks of a

@@ -664,9 +664,10 @@ class Session:
 
     * ``exchange``: the processes of a distributed job (:mod:`mcrender.distributed`):
       ``index`` and ``count``, ``put(key, arrays)`` and ``first(keys) -> (key,
-      arrays)``, which waits for the first of ``keys`` that is set.  Chunk ``i`` of a
-      run is computed by process ``i % count`` and published; every process merges
-      all chunks in grid order, so all hold the same bits.
+      arrays)``, which waits for the first of ``keys`` that is set, and ``get(key)``
+      (None while unset).  Chunk ``i`` of a run is computed by process ``i % count``
+      and published; process 0 merges all chunks in grid order and publishes the
+      merged result, which every process returns: all hold the same bits.
     * ``store``: the checkpoint (:mod:`mcrender.io.checkpoint`): ``load() -> (meta,
       arrays) | None`` and ``save(meta, arrays)``.  Process 0 saves the merged
       statistics of every finished call and of the chunks of the current one,
@@ -992,6 +993,10 @@ def run(
     layout = (qb, group // team)
     stats, start = _execute(sess, call, tasks, first, programs, fold, busy, layout,
                             on_chunk, fingerprint, before)  # fmt: skip
+    if sess.index != 0:  # process 0's merge of every chunk
+        result = _result_from(stats, "")
+        sess._finish(call, fingerprint, result)
+        return result
     end, occupancy = stats
     blocks = []
     for b in range(n_blocks):
@@ -1013,15 +1018,18 @@ def run(
         compile_seconds=programs.compile_seconds,
         lane_occupancy=occupancy,
     )
+    if sess.exchange is not None:
+        sess.exchange.put(f"c{call}/result", _result_arrays(result, ""))
     sess._finish(call, fingerprint, result)
     return result
 
 
 def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
              fingerprint, before):  # fmt: skip
-    """Run this process's chunks of ``tasks[first:]`` and fold every chunk (its own
-    and the others') into ``fold`` in grid order; return ((end time, mean lane
-    occupancy), start time)."""
+    """Run this process's chunks of ``tasks[first:]``.  Process 0 folds every chunk
+    (its own and the others') into ``fold`` in grid order and returns ((end time,
+    mean lane occupancy), start time); another process publishes its chunks and
+    returns the arrays of the merged result that process 0 publishes."""
     qb, tpg = layout
     p, count, exchange = sess.index, sess.count, sess.exchange
     tag = f"c{call}"
@@ -1030,10 +1038,10 @@ def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
     total = sum(t[1] * t[2] for t in tasks)
 
     def execute(m, i):
-        if stop.is_set():
-            return None
+        if stop.is_set() or (p and exchange.get(f"{tag}/end") is not None):
+            return None  # process 0 stopped the run (a deadline)
         parts, occupancy = _chunk_parts(programs(m, tasks[i][3]), qb, tpg)
-        if exchange is not None:
+        if p:
             exchange.put(f"{tag}/t{i}", _payload(parts, occupancy))
         return parts, occupancy, time.perf_counter()
 
@@ -1045,21 +1053,29 @@ def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
     if pool is not None:
         futures = {i: pool.submit(execute, m, i) for m, i in enumerate(mine)}
     order = {i: m for m, i in enumerate(mine)}
+
+    def mine_done(i):
+        return futures[i].result() if pool is not None else execute(order[i], i)
+
     done_samples = sum(t[1] * t[2] for t in tasks[:first])
     try:
-        if sess.index == 0 and first < len(tasks) and sess._late():
+        if p:  # a worker: its chunks, then the merged result (or the stop)
+            for i in mine:
+                mine_done(i)
+            key, data = exchange.first([f"{tag}/result", f"{tag}/end"])
+            if key.endswith("/end"):
+                raise Stopped(int(data["samples"]), total)
+            return data, start
+        if first < len(tasks) and sess._late():
             _stop(sess, call, fingerprint, fold, first, before, busy, done_samples,
                   total, exchange, tag)  # fmt: skip
         for i in range(first, len(tasks)):
             b, nq, ns, _ = tasks[i]
-            if i % count == p:
-                got = futures[i].result() if pool is not None else execute(order[i], i)
-                parts, occupancy, finished = got
+            if i % count == 0:
+                parts, occupancy, finished = mine_done(i)
                 end = max(end, finished)
             else:
-                key, data = exchange.first([f"{tag}/t{i}", f"{tag}/end"])
-                if key.endswith("/end"):
-                    raise Stopped(int(data["samples"]), total)
+                _, data = exchange.first([f"{tag}/t{i}"])
                 parts, occupancy = _unpayload(data)
                 end = time.perf_counter()
             fold.add(b, parts)
@@ -1067,22 +1083,13 @@ def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
             done_samples += nq * ns
             if on_chunk is not None:
                 on_chunk(nq * ns)
-            if sess.index != 0:
-                continue
             seconds = before + end - start
             sess._progress(call, fingerprint, fold, i + 1, seconds, busy,
                            done_samples, total)  # fmt: skip
             if i + 1 < len(tasks) and sess._late():
-                _stop(sess, call, fingerprint, fold, i + 1, before + end - start,
-                      busy, done_samples, total, exchange, tag)  # fmt: skip
+                _stop(sess, call, fingerprint, fold, i + 1, seconds, busy,
+                      done_samples, total, exchange, tag)  # fmt: skip
             sess._save()
-        if exchange is not None:
-            if p == 0:
-                exchange.put(f"{tag}/end", {"samples": np.asarray(total)})
-            else:
-                _, data = exchange.first([f"{tag}/end"])
-                if int(data["samples"]) < total:
-                    raise Stopped(int(data["samples"]), total)
     finally:
         stop.set()
         if pool is not None:

@@ -1,0 +1,140 @@
+"""Checkpoint and resume (issue 14): a run stopped at any chunk boundary, or killed
+with SIGKILL at any moment, resumes to the same bits as a run never stopped; a
+corrupt or mismatched checkpoint is refused, and left as it was.
+
+In-process: the harness's session stops a run of two calls in the middle of the
+second (a fake clock), stores it in a real checkpoint file, and a new session goes
+on from the file.  Subprocesses: ``mcrender run`` killed with SIGKILL, then
+``--resume``; ``--time-limit``, then ``--resume``; the refusals.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import _jobs
+import pytest
+from test_distributed import ESTIMATOR, PARAMS, RAYS, SCENE, assert_same_bits
+
+from mcrender import cli
+from mcrender.io import checkpoint
+from mcrender.stats import harness
+
+IDENT = checkpoint.identity("test", "config", 5, {"samples": 3000})
+
+
+class _StopAfter(harness.Session):
+    """A session whose deadline passes at its ``checks``-th look at the clock."""
+
+    def __init__(self, store, checks: int):
+        super().__init__(store=store, deadline=0.0)
+        self.left = checks
+
+    def _late(self) -> bool:
+        self.left -= 1
+        return self.left < 0
+
+
+def _two_calls():
+    return [harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 3000, seed=seed,
+                        record_depth=3, lanes=64) for seed in (5, 6)]  # fmt: skip
+
+
+def test_a_run_stopped_between_chunks_resumes_to_the_same_bits(tmp_path):
+    whole = _two_calls()
+    file = tmp_path / "c.npz"
+    store = checkpoint.Store(file, IDENT, resume=False)
+    # the clock is read at the start of a call and after each chunk but its last:
+    # T times in call 0 (T chunks), then stopped after 3 chunks of call 1
+    qb, sc, _, _ = harness.grid(2, 3000, lanes=64)
+    chunks = len(harness._tasks(2, 3000, qb, sc, SCENE, RAYS, 0, PARAMS))
+    with harness.session(_StopAfter(store, chunks + 3)), pytest.raises(
+        harness.Stopped
+    ) as stop:  # fmt: skip
+        _two_calls()
+    assert 0 < stop.value.samples < stop.value.total
+    _, manifest = checkpoint.from_bytes(file.read_bytes())
+    assert manifest["state"]["current"]["done"] == 3
+    assert len(manifest["state"]["calls"]) == 1
+    resumed = checkpoint.Store(file, IDENT, resume=True)
+    with harness.session(harness.Session(store=resumed)):
+        again = _two_calls()
+    for a, b in zip(whole, again, strict=True):
+        assert_same_bits(a, b)
+
+
+def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(tmp_path):
+    file = tmp_path / "c.npz"
+    checkpoint.Store(file, IDENT, resume=False).save({"calls": [], "current": None}, {})
+    blob = file.read_bytes()
+    other = checkpoint.identity("test", "config", 6, {"samples": 3000})
+    with pytest.raises(checkpoint.CheckpointError, match="another run .*seed"):
+        checkpoint.Store(file, other, resume=True).load()
+    with pytest.raises(checkpoint.CheckpointError, match="already|interrupted"):
+        checkpoint.Store(file, IDENT, resume=False).check_fresh()
+    assert file.read_bytes() == blob
+    file.write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+        checkpoint.Store(file, IDENT, resume=True).load()
+    assert file.read_bytes() == blob[: len(blob) // 2]
+    # a stored call of another run (another scene, seed or plan): refused
+    store = checkpoint.Store(file, IDENT, resume=False)
+    file.unlink()
+    with harness.session(harness.Session(store=store, every=0)):
+        harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 500, seed=5, lanes=64)
+    resumed = checkpoint.Store(file, IDENT, resume=True)
+    with harness.session(harness.Session(store=resumed)), pytest.raises(
+        harness.CheckpointMismatch, match="not of this run"
+    ):  # fmt: skip
+        harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 500, seed=6, lanes=64)
+
+
+def test_sigkill_then_resume_gives_the_same_results(tmp_path):
+    samples = 2_000_000
+    base = _jobs.baseline(samples)
+    out = tmp_path / "out"
+    saved = checkpoint.checkpoint_path(out)
+    argv = ["run", _jobs.config(tmp_path), "--samples", samples, "--out", out, "-q"]
+    job = subprocess.Popen(_jobs.command(*argv, "--checkpoint-every", 0),
+                           env=_jobs.env(), stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        deadline = time.monotonic() + _jobs.TIMEOUT
+        while not saved.exists() and job.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        job.send_signal(signal.SIGKILL)
+        job.wait(timeout=30)
+    finally:
+        if job.poll() is None:
+            job.kill()
+    assert job.returncode == -signal.SIGKILL, "the run ended before it was killed"
+    assert saved.exists() and not out.exists()
+    done = _jobs.mcrender(*argv, "--resume")
+    assert done.returncode == 0, done.stderr
+    assert _jobs.rows(out / "results.csv") == base
+    assert not saved.exists()
+
+
+def test_time_limit_then_resume_and_the_refusals(tmp_path):
+    out = tmp_path / "out"
+    saved = checkpoint.checkpoint_path(out)
+    argv = ["run", _jobs.config(tmp_path), "--out", out, "-q"]
+    stopped = _jobs.mcrender(*argv, "--time-limit", 0)
+    assert stopped.returncode == cli.EXIT_INCOMPLETE, stopped.stderr
+    assert "--resume" in stopped.stderr and not out.exists()
+    _, manifest = checkpoint.from_bytes(saved.read_bytes())
+    assert manifest["samples_in_current_call"] == 0
+    blob = saved.read_bytes()
+    for extra, message in ((["--resume", "--seed", "2"], "another run"),
+                           ([], "--resume")):  # fmt: skip
+        refused = _jobs.mcrender(*argv, *extra)
+        assert refused.returncode == cli.EXIT_BAD_INPUT
+        assert message in refused.stderr and "Traceback" not in refused.stderr
+        assert saved.read_bytes() == blob and not out.exists()
+    done = _jobs.mcrender(*argv, "--resume")
+    assert done.returncode == 0, done.stderr
+    assert _jobs.rows(out / "results.csv") == _jobs.baseline()
+    assert not saved.exists()
