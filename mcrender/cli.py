@@ -39,9 +39,9 @@ class _Incomplete(Exception):
 #: This process's place in a multi-process job (:mod:`mcrender.distributed`), or None.
 _EXCHANGE = None
 #: Flags that change how a job runs, not its results (left out of its identity).
-_JOB_FLAGS = {"command", "processes", "coordinator", "num_processes", "process_id",
-              "distributed", "resume", "time_limit", "checkpoint_every", "quiet",
-              "out", "output"}  # fmt: skip
+_JOB_FLAGS = {"command", "config", "processes", "coordinator", "num_processes",
+              "process_id", "distributed", "resume", "time_limit",
+              "checkpoint_every", "quiet", "out", "output"}  # fmt: skip
 
 
 class _Job:
@@ -898,12 +898,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     args = parser.parse_args(argv)
-    if getattr(args, "processes", 1) > 1:
-        return _launch(argv, args)
-    if args.command in _COMPUTING:
+    if args.command in _COMPUTING and getattr(args, "processes", 1) == 1:
         compilation_cache()
     previous = _install(signal.SIGTERM, _on_sigterm)
     try:
+        if getattr(args, "processes", 1) > 1:
+            return _launch(argv, args)
         _join(args)
         return commands[args.command](args)
     except (_BadInput, ConfigError, SceneError, ImageError, OutputError,

@@ -1,12 +1,16 @@
 """Small ``mcrender`` jobs in subprocesses, for the distributed and checkpoint tests.
 
-Every job is a furnace config of one roulette row (a few seconds once compiled: the
-persistent compilation cache serves the later ones), run with a timeout, and its
-results compared to the bit, timing columns aside.
+Every job is a furnace config of one roulette row, run with a timeout, and its
+results compared to the bit, timing columns aside.  Every sample count used here
+plans the same chunk programs (4096 lanes of one query), and the jobs share a
+persistent compilation cache of their own (one folder per test process, removed at
+exit; the suite's processes keep theirs off, conftest.py), so only the first job
+compiles on each device.
 """
 
 from __future__ import annotations
 
+import atexit
 import csv
 import functools
 import os
@@ -21,7 +25,7 @@ from mcrender import cli
 CONFIG = """
 name = "job"
 seed = 1
-samples = 4000
+samples = 300000
 record_depth = 2
 alpha = 1e-4
 
@@ -45,11 +49,14 @@ kind = "mean-ci"
 #: Columns that are measured times (or derived from them): never compared.
 TIMING = {"seconds_per_sample", "efficiency"}
 TIMEOUT = 120
+_CACHE = tempfile.mkdtemp(prefix="mcrender-jobs-cache-")
+atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
 
 def env(**extra) -> dict:
     out = {**os.environ, "PYTHONPATH": str(Path(cli.__file__).parents[1])}
     out.pop("JAX_NUM_CPU_DEVICES", None)
+    out["MCRENDER_CACHE_DIR"] = _CACHE
     out.update(extra)
     return out
 
@@ -78,7 +85,7 @@ def rows(path: Path) -> list[dict]:
 
 
 @functools.cache
-def baseline(samples: int = 4000) -> list[dict]:
+def baseline(samples: int = 300_000) -> list[dict]:
     """results.csv of the job on one process and one device."""
     folder = Path(tempfile.mkdtemp(prefix="mcrender-baseline-"))
     done = mcrender("run", config(folder), "--samples", samples, "--out",

@@ -39,7 +39,7 @@ class _StopAfter(harness.Session):
 
 def _two_calls():
     return [harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 3000, seed=seed,
-                        record_depth=3, lanes=64) for seed in (5, 6)]  # fmt: skip
+                        record_depth=3, lanes=16) for seed in (5, 6)]  # fmt: skip
 
 
 def test_a_run_stopped_between_chunks_resumes_to_the_same_bits(tmp_path):
@@ -48,13 +48,13 @@ def test_a_run_stopped_between_chunks_resumes_to_the_same_bits(tmp_path):
     store = checkpoint.Store(file, IDENT, resume=False)
     # the clock is read at the start of a call and after each chunk but its last:
     # T times in call 0 (T chunks), then stopped after 3 chunks of call 1
-    qb, sc, _, _ = harness.grid(2, 3000, lanes=64)
+    qb, sc, _, _ = harness.grid(2, 3000, lanes=16)
     chunks = len(harness._tasks(2, 3000, qb, sc, SCENE, RAYS, 0, PARAMS))
     with harness.session(_StopAfter(store, chunks + 3)), pytest.raises(
         harness.Stopped
     ) as stop:  # fmt: skip
         _two_calls()
-    assert 0 < stop.value.samples < stop.value.total
+    assert chunks == 8 and 0 < stop.value.samples < stop.value.total
     _, manifest = checkpoint.from_bytes(file.read_bytes())
     assert manifest["state"]["current"]["done"] == 3
     assert len(manifest["state"]["calls"]) == 1
@@ -92,7 +92,7 @@ def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(tmp_path):
 
 
 def test_sigkill_then_resume_gives_the_same_results(tmp_path):
-    samples = 2_000_000
+    samples = 4_000_000  # 8 chunks, the programs of the other jobs
     base = _jobs.baseline(samples)
     out = tmp_path / "out"
     saved = checkpoint.checkpoint_path(out)
