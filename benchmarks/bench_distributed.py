@@ -123,7 +123,41 @@ def worker(args) -> None:
                 "paths_per_sample": float(np.mean(first.path_length.mean)),
             }  # fmt: skip
     if exchange is None or exchange.index == 0:
-        print(json.dumps(out))
+        print(json.dumps(out), flush=True)
+    if exchange is not None:  # leave together (JAX's shutdown barrier)
+        if exchange.index == 0:
+            exchange.put("bench/done", {})
+        else:
+            exchange.first(["bench/done"])
+
+
+def merge_costs(queries: int = 4096, repeats: int = 20) -> dict:
+    """Process 0's serial work per chunk: decode a payload of ``queries`` queries
+    and fold it (K = 1 and 8 per-depth rows), and the payload's size."""
+    import numpy as np
+
+    from mcrender.io import checkpoint
+    from mcrender.stats import harness
+    from mcrender.stats import moments as mom
+
+    out = {}
+    rng = np.random.default_rng(0)
+    for depth in (1, 8):
+
+        def moments(shape):
+            return mom.to_host(mom.from_samples(rng.exponential(size=(64, *shape)), 0))
+
+        q = queries
+        parts = (moments((q, 4)), moments((q, depth, 4)), moments((q,)),
+                 moments((q,)), np.ones(q))  # fmt: skip
+        blob = checkpoint.to_bytes(harness._payload(parts, 1.0))
+        fold = harness._Fold(1)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fold.add(0, harness._unpayload(checkpoint.from_bytes(blob)[0])[0])
+        out[depth] = {"bytes": len(blob),
+                      "seconds": (time.perf_counter() - start) / repeats}  # fmt: skip
+    return out
 
 
 def _free_port() -> int:
@@ -165,14 +199,22 @@ def main() -> None:
     if args.worker:
         worker(args)
         return
-    results = {}
+    costs = merge_costs()
+    for depth, c in costs.items():
+        print(
+            f"merge of a 4096-query chunk, record_depth {depth}: {c['bytes']} B, "
+            f"{c['seconds'] * 1e3:.2f} ms to decode and fold"
+        )
+    results = {"merge_costs": costs}
     for item in args.layouts.split(","):
         p, d = (int(x) for x in item.split("x"))
         results[item] = layout(p, d, args)
-    base = next(iter(results.values()))
+    base = results[args.layouts.split(",")[0]]
     print(f"{'layout':>7} {'workload':>12} {'Msamples/s':>11} {'speed-up':>9} "
           f"{'chunks':>7} {'B/chunk':>9} {'round trip':>11} same bits")  # fmt: skip
     for item, res in results.items():
+        if item == "merge_costs":
+            continue
         for name, r in res.items():
             trip = r["round_trip_seconds"]
             print(f"{item:>7} {name:>12} {r['samples_per_second'] / 1e6:11.3f} "

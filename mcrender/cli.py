@@ -921,6 +921,7 @@ def main(argv: list[str] | None = None) -> int:
         print("mcrender: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
+        _leave()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
@@ -963,6 +964,22 @@ def _join(args) -> None:
     from mcrender import distributed
 
     _EXCHANGE = distributed.initialize(*wanted)
+
+
+def _leave() -> None:
+    """Leave a multi-process job together: the others wait until process 0 has
+    written the outputs, so that JAX's shutdown barrier does not time out."""
+    global _EXCHANGE
+    if _EXCHANGE is None:
+        return
+    exchange, _EXCHANGE = _EXCHANGE, None
+    if exchange.index == 0:
+        exchange.put("job/done", {})
+    else:
+        exchange.first(["job/done"])
+    import jax
+
+    jax.distributed.shutdown()
 
 
 def _install(signum, handler):
