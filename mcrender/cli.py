@@ -921,7 +921,7 @@ def main(argv: list[str] | None = None) -> int:
         print("mcrender: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
-        _leave()
+        _leave(sys.exc_info()[0] is None)
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
@@ -966,13 +966,17 @@ def _join(args) -> None:
     _EXCHANGE = distributed.initialize(*wanted)
 
 
-def _leave() -> None:
+def _leave(ok: bool) -> None:
     """Leave a multi-process job together: the others wait until process 0 has
-    written the outputs, so that JAX's shutdown barrier does not time out."""
+    written the outputs, so that JAX's shutdown barrier does not time out.  A
+    process leaving on an error does not wait (its exit ends the job: the launcher,
+    or JAX's heartbeats)."""
     global _EXCHANGE
     if _EXCHANGE is None:
         return
     exchange, _EXCHANGE = _EXCHANGE, None
+    if not ok:
+        return
     if exchange.index == 0:
         exchange.put("job/done", {})
     else:

@@ -54,20 +54,24 @@ class Exchange:
     def put(self, key: str, arrays: dict) -> None:
         self.client.key_value_set_bytes(f"{self.namespace}/{key}", to_bytes(arrays))
 
+    def get(self, key: str) -> dict | None:
+        """The arrays of ``key``, None while it is not set."""
+        try:
+            blob = self.client.key_value_try_get_bytes(f"{self.namespace}/{key}")
+        except Exception as err:  # JaxRuntimeError NOT_FOUND: not yet there
+            if "NOT_FOUND" not in str(err):
+                raise
+            return None
+        return from_bytes(blob)[0]
+
     def first(self, keys: list[str]) -> tuple[str, dict]:
         """Wait for the first of ``keys`` to be set; return it and its arrays."""
         delay = _POLL[0]
         while True:
             for key in keys:
-                try:
-                    blob = self.client.key_value_try_get_bytes(
-                        f"{self.namespace}/{key}"
-                    )
-                except Exception as err:  # JaxRuntimeError NOT_FOUND: not yet there
-                    if "NOT_FOUND" not in str(err):
-                        raise
-                    continue
-                return key, from_bytes(blob)[0]
+                data = self.get(key)
+                if data is not None:
+                    return key, data
             time.sleep(delay)
             delay = min(delay * 2, _POLL[1])
 
