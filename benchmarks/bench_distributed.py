@@ -1,7 +1,7 @@
 """Throughput against processes and devices (issue 14), and the cost of a merge.
 
 ```
-python benchmarks/bench_distributed.py [--layouts 1x1,1x2,2x1] [--size 64] [--spp 16]
+python benchmarks/bench_distributed.py [--layouts 1x1,1x2,2x1] [--size 64] [--spp 64]
         [--replications 1000] [--samples 1000] [--repeats 2] [--json FILE]
 ```
 
@@ -186,7 +186,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--layouts", default="1x1,1x2,2x1")
     parser.add_argument("--size", type=int, default=64)
-    parser.add_argument("--spp", type=int, default=16)
+    parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--replications", type=int, default=1000)
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=2)
