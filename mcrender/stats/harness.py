@@ -691,6 +691,7 @@ class Session:
         self.meta, self.arrays = loaded or ({"calls": [], "current": None}, {})
         self.calls = 0
         self._saved_at = time.monotonic()
+        self._pending = None
 
     def _begin(self, fingerprint: str):
         """This call's number, and its stored result or state (None if not stored)."""
@@ -715,25 +716,36 @@ class Session:
             )
 
     def _save(self, force: bool = False) -> None:
+        """Write the state, if there is a store here and it is time to."""
         if self.store is None or self.index != 0:
             return
         now = time.monotonic()
-        if force or now - self._saved_at >= self.every:
-            self.store.save(self.meta, self.arrays)
-            self._saved_at = now
+        if not force and now - self._saved_at < self.every:
+            return
+        if self._pending is not None:  # the current call's state, made data now
+            call, fingerprint, fold, done, seconds, busy, samples, total = self._pending
+            self.arrays = {k: v for k, v in self.arrays.items()
+                           if not k.startswith("current.")}  # fmt: skip
+            self.arrays.update(fold.arrays("current."))
+            self.arrays["current.busy"] = np.asarray(busy, np.float64)
+            self.meta["current"] = {
+                "call": call, "fingerprint": fingerprint, "done": done,
+                "seconds": seconds, "samples": samples, "total": total,
+            }  # fmt: skip
+        self.store.save(self.meta, self.arrays)
+        self._saved_at = now
 
     def _progress(self, call, fingerprint, fold, done, seconds, busy, samples, total):
-        """Record the state of the current call after ``done`` chunks."""
-        self.arrays = {k: v for k, v in self.arrays.items()
-                       if not k.startswith("current.")}  # fmt: skip
-        self.arrays.update(fold.arrays("current."))
-        self.arrays["current.busy"] = np.asarray(busy, np.float64)
-        self.meta["current"] = {
-            "call": call, "fingerprint": fingerprint, "done": done,
-            "seconds": seconds, "samples": samples, "total": total,
-        }  # fmt: skip
+        """The state of the current call after ``done`` chunks (kept by reference:
+        turned into arrays only when saved)."""
+        if self.store is not None:
+            self._pending = (call, fingerprint, fold, done, seconds, list(busy),
+                             samples, total)  # fmt: skip
 
     def _finish(self, call: int, fingerprint: str, result: RunResult) -> None:
+        if self.store is None:  # nothing to resume from: keep nothing
+            return
+        self._pending = None
         self.arrays = {k: v for k, v in self.arrays.items()
                        if not k.startswith("current.")}  # fmt: skip
         self.arrays.update(_result_arrays(result, f"call{call}."))
@@ -972,8 +984,11 @@ def run(
     n_queries = rays.origin.shape[0]
     qb, sc, group, team = plan = grid(n_queries, n, chunk, lanes)
     sess = _SESSION.get()
-    fingerprint = _fingerprint(estimator, scene, rays, params, n, seed,
-                               record_depth, plan)  # fmt: skip
+    fingerprint = (
+        ""
+        if sess.store is None
+        else _fingerprint(estimator, scene, rays, params, n, seed, record_depth, plan)
+    )
     call, stored, current = sess._begin(fingerprint)
     if stored is not None:
         if on_chunk is not None:
