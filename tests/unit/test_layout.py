@@ -2,8 +2,8 @@
 its own (imports inside functions included), parsed from the source with ``ast``.
 
 Floors, bottom up (STYLE.md §1): types, schema, sampling, geometry; scenes,
-termination; estimators; stats; config, plugins, rows, io, render, distributed; runner, studies;
-cli.  A package's ``__init__`` may import its own modules.
+termination; estimators; stats; config, plugins, rows, io, render, distributed;
+runner, studies; cli.  A package's ``__init__`` may import its own modules.
 """
 
 from __future__ import annotations
