@@ -28,6 +28,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -149,16 +150,20 @@ def launch(argv: list[str], processes: int, poll: float = 0.05) -> int:
     atomically.  Returns worker 0's exit status when every worker succeeds.
     """
     port = _free_port()
-    workers = []
+    workers, errors = [], []
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     for i in range(processes):
         cmd = [sys.executable, "-m", "mcrender.cli", *argv,
                "--coordinator", f"127.0.0.1:{port}", "--num-processes",
                str(processes), "--process-id", str(i)]  # fmt: skip
         out = None if i == 0 else subprocess.DEVNULL
-        err = None if i == 0 else subprocess.PIPE
+        # a file, not a pipe: a worker that writes more than a pipe holds while
+        # nobody reads it would block, and the job would hang
+        err = None if i == 0 else tempfile.TemporaryFile()
+        errors.append(err)
         workers.append(subprocess.Popen(cmd, stdout=out, stderr=err, env=env,
-                                        start_new_session=True))  # fmt: skip
+                                        start_new_session=True,
+                                        preexec_fn=_die_with_parent))  # fmt: skip
     try:
         while True:
             codes = [w.poll() for w in workers]
@@ -176,8 +181,9 @@ def launch(argv: list[str], processes: int, poll: float = 0.05) -> int:
                 _kill(workers)
                 why = _describe(codes[i])
                 tail = ""
-                if i and workers[i].stderr is not None:
-                    text = workers[i].stderr.read().decode(errors="replace").strip()
+                if i and errors[i] is not None:
+                    errors[i].seek(0)
+                    text = errors[i].read().decode(errors="replace").strip()
                     tail = text.splitlines()[-1] if text else ""
                 # worker 0's own errors (bad input, a time limit) keep their status
                 if i == 0 and codes[0] in _JOB_STATUS:
@@ -193,6 +199,24 @@ def launch(argv: list[str], processes: int, poll: float = 0.05) -> int:
     except KeyboardInterrupt:
         _kill(workers)
         raise
+    finally:
+        for f in errors:
+            if f is not None:
+                f.close()
+
+
+def _die_with_parent() -> None:
+    """In a worker, before it runs: on Linux, ask for SIGKILL when the launcher
+    dies (even by SIGKILL), so that no worker outlives its job and waits forever."""
+    if sys.platform != "linux":
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _describe(code: int) -> str:

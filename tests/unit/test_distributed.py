@@ -162,3 +162,32 @@ def test_a_killed_worker_fails_the_job_at_once(tmp_path):
     assert "worker 1 of 2 was killed by SIGKILL" in err and "nothing was written" in err
     assert not out.exists()
     assert not any(_worker_pids(str(out)))
+
+
+def test_workers_do_not_outlive_a_killed_launcher(tmp_path):
+    """SIGKILL of the ``--processes`` launcher (a test's timeout, a user's kill -9)
+    takes its workers with it: none is left waiting for the others forever."""
+    out = tmp_path / "out"
+    job = subprocess.Popen(
+        _jobs.command("run", _jobs.config(tmp_path), "--samples", 200_000_000,
+                      "--out", out, "-q", "--processes", 2),
+        env=_jobs.env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        pids = {}
+        while len(pids) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+            pids = _worker_pids(str(out))
+        assert len(pids) == 2, "the workers did not start"
+        job.kill()
+        job.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        while _worker_pids(str(out)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = _worker_pids(str(out))
+    finally:
+        for pid in _worker_pids(str(out)).values():
+            os.kill(pid, signal.SIGKILL)
+    assert not left, f"workers {sorted(left)} outlived their launcher"
+    assert not out.exists()
