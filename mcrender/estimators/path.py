@@ -30,21 +30,29 @@ weights the two (balance or power heuristic, Veach 1997).
 
 Splitting.  Under a policy whose static ``max_factor`` is > 1 (factor r > 1: n =
 floor(r) or floor(r) + 1 continuations, each weighted 1/r) the walk carries a LIFO
-:class:`BranchStack` of capacity C = ``PathOptions.branch_stack`` (default 16, at most
+:class:`BranchStack` of C = ``PathOptions.branch_stack`` slots (default 4, at most
 256); under every other policy it is the walk above, compiled and computed exactly as
 before.  At a split vertex x_k continuation 0 goes on at once (the parent's address)
-and continuations 1 … n-1 are pushed as (x_k, its normal and albedo, throughput · 1/r,
-k, address); a step traces one ray of the current branch, or resumes the top entry
-(direction and NEE sampled from continuation j's own address
-``streams.branch_key(key, k, j)``: a split path replays); the sample is ``done`` when a
-branch ends with the stack empty, and its contribution, rays (one per vertex, one per
-shadow ray) and cost are summed over its branches by the harness.  The policy sees the
-expected BSDF weight (throughput · albedo) so that n does not depend on one
-continuation's sampled direction.  Bound: with ``free`` slots left the factor is cut
-to r' = min(r, free + 1) and each continuation weighs 1/r': E[n · 1/r'] = 1, still
-unbiased (a full stack turns splits into plain continuations).  Terminal scoring is
-refused with a splitting policy.  ``split_weights = "count"`` (1/n) is the negative
-control.
+and continuations 1 … n-1 wait in *one* slot: (x_k, its normal and albedo,
+throughput · 1/r, k, the parent's seed word, the next j, how many are left); a step
+traces one ray of the current branch, or resumes the next continuation j of the top
+slot (direction and NEE sampled from its own address ``streams.branch_key(key, k,
+j)``: a split path replays); the sample is ``done`` when a branch ends with the
+stack empty, and its contribution, rays (one per vertex, one per shadow ray) and cost
+are summed over its branches by the harness.  The policy sees the expected BSDF
+weight (throughput · albedo) so that n does not depend on one continuation's sampled
+direction.  Bound: at a full stack (C split vertices waiting) the factor is cut to
+r' = min(r, 1) and weighted 1/r': E[n · 1/r'] = 1, still unbiased (a full stack
+turns splits into plain continuations).  Terminal scoring is refused with a
+splitting policy.  ``split_weights = "count"`` (1/n) is the negative control.
+
+Cost.  The stack is part of every step's state (the harness selects and copies the
+whole state of every lane at each step), so its size is what a step costs beyond the
+classic walk's: one slot per split vertex (not per continuation) lets C = 4 hold
+every split of the ``ears`` study's renders (measured: C = 4, 8 and 16 give the same
+samples there; C = 2 cuts a few), where the earlier layout of one entry per
+continuation needed 16, and a step at C = 4 is 1.4-1.9x faster than at 16
+(``benchmarks/bench_split.py``).
 
 References:
     J. Kajiya. The Rendering Equation. SIGGRAPH 1986.
@@ -79,8 +87,9 @@ SCORING = ("collision", "terminal")
 MIS = ("none", "balance", "power")
 LIGHT_SELECTION = ("power", "uniform", "area")
 SPLIT_WEIGHTS = ("factor", "count")
-#: continuations a split walk keeps waiting by default, and at most
-DEFAULT_BRANCH_STACK = 16
+#: split vertices a split walk keeps waiting by default (one slot holds all the
+#: continuations of a vertex), and at most
+DEFAULT_BRANCH_STACK = 4
 MAX_BRANCH_STACK = 256
 
 
@@ -101,8 +110,9 @@ class PathOptions:
     #: roulette on the NEE shadow ray (its threshold and floor are traced, in
     #: ``PathParams.shadow``): trace it with probability P(unoccluded contribution)
     shadow_roulette: bool = False
-    #: capacity C of the branch stack of a walk whose policy may split (static; a
-    #: policy with max_factor <= 1 walks without a stack, as if C were 0)
+    #: capacity C of the branch stack of a walk whose policy may split: split
+    #: vertices whose continuations wait, one slot each (static; a policy with
+    #: max_factor <= 1 walks without a stack, as if C were 0)
     branch_stack: int = DEFAULT_BRANCH_STACK
     #: weight of each continuation of a decision: ``"factor"`` 1/r (unbiased), or
     #: ``"count"`` 1/n (n the continuations made): biased wherever n may be 0 (a
@@ -209,9 +219,7 @@ def _init(options: PathOptions, key, scene, ray: Ray, params: PathParams):
     if not _splits(params):
         return state
     _check_split_options(options, params)
-    return BranchState(
-        state, jnp.zeros((), bool), _empty_stack(options.branch_stack)
-    )
+    return BranchState(state, jnp.zeros((), bool), _empty_stack(options.branch_stack))
 
 
 def _splits(params: PathParams) -> bool:
@@ -265,13 +273,7 @@ def _nee(options, ops, scene, params, key, k, point, n, albedo, beta, rr_weight,
     wl = d * jnp.where(r2 > 0.0, 1.0 / jnp.sqrt(jnp.where(r2 > 0.0, r2, 1.0)), 0.0)
     cos_x = dot(n, wl)
     cos_y = -dot(light.normal, wl)
-    ok = (
-        survive
-        & (r2 > 0.0)
-        & (cos_x > 0.0)
-        & (cos_y > 0.0)
-        & (light.pdf_area > 0.0)
-    )
+    ok = survive & (r2 > 0.0) & (cos_x > 0.0) & (cos_y > 0.0) & (light.pdf_area > 0.0)
     visible = ops.visible(scene, point, light.point)
     geometry = cos_x * cos_y / jnp.where(r2 > 0.0, r2, 1.0)
     pdf_area = jnp.where(light.pdf_area > 0.0, light.pdf_area, 1.0)
@@ -376,11 +378,15 @@ def _step(options: PathOptions, state, scene, params: PathParams):
 
 
 class BranchStack(NamedTuple):
-    """Continuations waiting to be walked, last in first out (capacity C).
+    """Split vertices whose continuations wait to be walked, last in first out.
 
-    An entry is a vertex x_k where the walk split and one continuation j >= 1 of it:
-    what the walk needs to resume there (sample continuation j's direction and its
-    NEE from its own address, then trace).  Entries [0, size) are live.
+    An entry (a *slot*) is one vertex x_k where the walk split, with all of its
+    continuations still waiting: ``branch`` is the next one's index j >= 1 (its
+    address is ``branch_key(key, k, j)``) and ``left`` how many remain, so a split
+    into n takes one slot whatever n.  What a continuation needs to resume there is
+    what its direction and NEE are sampled from: x_k, its normal and albedo, the
+    throughput with the split's 1/r, k and the parent address.  Entries [0, size)
+    are live (capacity C slots).
     """
 
     point: jnp.ndarray  # [C, 3] x_k
@@ -388,17 +394,17 @@ class BranchStack(NamedTuple):
     albedo: jnp.ndarray  # [C, 3]
     throughput: jnp.ndarray  # [C, 3] path throughput at x_k times the split's 1/r
     depth: jnp.ndarray  # int32 [C] k
-    seed: jnp.ndarray  # uint32 [C] the seed word of the split branch's address
-    branch: jnp.ndarray  # uint32 [C] j: the address is branch_key(key, k, j)
+    seed: jnp.ndarray  # uint32 [C] the seed word of the split vertex's address
+    branch: jnp.ndarray  # uint32 [C] j of the next continuation to walk
+    left: jnp.ndarray  # int32 [C] continuations still waiting (>= 1 when live)
     size: jnp.ndarray  # int32 []
 
 
 class BranchState(NamedTuple):
     """The walk of a sample under a policy that may split.
 
-    ``path`` is the branch being walked.  With ``resume`` the step does not trace
-    ``path``'s ray: it resumes the continuation at ``stack[stack.size]`` (popped at the
-    end of the previous step, still in place).
+    ``path`` is the branch being walked.  With ``resume`` the step does not use
+    ``path``'s ray: it resumes the next continuation of the top slot of ``stack``.
     """
 
     path: PathState
@@ -410,7 +416,7 @@ def _empty_stack(capacity: int) -> BranchStack:
     z3 = jnp.zeros((capacity, 3), jnp.float32)
     zi = jnp.zeros((capacity,), jnp.int32)
     zu = jnp.zeros((capacity,), jnp.uint32)
-    return BranchStack(z3, z3, z3, z3, zi, zu, zu, jnp.zeros((), jnp.int32))
+    return BranchStack(z3, z3, z3, z3, zi, zu, zu, zi, jnp.zeros((), jnp.int32))
 
 
 def _check_split_options(options: PathOptions, params: PathParams) -> None:
@@ -422,9 +428,15 @@ def _check_split_options(options: PathOptions, params: PathParams) -> None:
         )
 
 
+def _top(stack: BranchStack, slot):
+    """The fields of slot ``slot`` of ``stack`` (the size is dropped)."""
+    return jax.tree.map(lambda a: a[slot], stack._replace(size=stack.depth))
+
+
 def _branch_step(options: PathOptions, state: BranchState, scene, params: PathParams):
     """One step of a walk that may split: trace the current branch's ray (or resume
-    a stacked continuation), score, and decide how many continuations to make."""
+    the next continuation of the top slot), score, and decide how many
+    continuations to make."""
     _check_split_options(options, params)
     ops = base.ops(scene)
     s, stack, resume = state.path, state.stack, state.resume
@@ -432,16 +444,17 @@ def _branch_step(options: PathOptions, state: BranchState, scene, params: PathPa
     hit = ops.intersect(scene, Ray(s.origin, s.direction))
 
     # --- the vertex of this step: the hit, or the continuation resumed -------------
-    i = jnp.clip(stack.size, 0, capacity - 1)
-    top_key = streams.branch_key(
-        dataclasses.replace(s.key, seed=stack.seed[i]), stack.depth[i], stack.branch[i]
+    top = jnp.maximum(stack.size - 1, 0)
+    entry = _top(stack, top)
+    resumed_key = streams.branch_key(
+        dataclasses.replace(s.key, seed=entry.seed), entry.depth, entry.branch
     )
-    key = jax.tree.map(lambda a, b: jnp.where(resume, a, b), top_key, s.key)
-    k = jnp.where(resume, stack.depth[i], s.depth)
-    point = jnp.where(resume, stack.point[i], hit.point)
-    n = jnp.where(resume, stack.normal[i], hit.normal)
-    albedo = jnp.where(resume, stack.albedo[i], hit.albedo)
-    beta = jnp.where(resume, stack.throughput[i], s.throughput)
+    key = jax.tree.map(lambda a, b: jnp.where(resume, a, b), resumed_key, s.key)
+    k = jnp.where(resume, entry.depth, s.depth)
+    point = jnp.where(resume, entry.point, hit.point)
+    n = jnp.where(resume, entry.normal, hit.normal)
+    albedo = jnp.where(resume, entry.albedo, hit.albedo)
+    beta = jnp.where(resume, entry.throughput, s.throughput)
     valid = resume | hit.valid
     # a resumed vertex's own term was scored by the branch that found it
     term = jnp.where(resume, 0.0, _emitted(options, ops, scene, s, hit) + s.nee)
@@ -449,17 +462,19 @@ def _branch_step(options: PathOptions, state: BranchState, scene, params: PathPa
     # --- sample this continuation's direction (its own address) -------------------
     u = streams.uniforms(key, k + 1, 0)
     wi, pdf_dir, bsdf_weight = _direction(options, u, n, albedo)
-    beta_next = beta * bsdf_weight
 
-    # --- continuations of a fresh vertex: at most the free slots + 1 ----------------
-    # The policy sees the expected BSDF weight (albedo; the sampled one with cosine
-    # sampling), not this continuation's: the count must not depend on the direction
-    # of one continuation, or the others would be weighted by it (a bias).
+    # --- continuations of a fresh vertex: a split needs one free slot --------------
+    # The policy sees the expected BSDF weight (throughput · albedo), not this
+    # continuation's: the count must not depend on the direction of one
+    # continuation, or the others would be weighted by it (a bias).  At a full
+    # stack the factor is cut to r' = min(r, 1).
     decision = termination.decide(
         params.termination,
         termination.vertex(k, beta * albedo, point, n),
         u[2],
-        limit=(capacity - stack.size + 1).astype(jnp.float32),
+        limit=jnp.where(
+            stack.size >= capacity, 1.0, params.termination.policy.max_factor
+        ),
     )
     count, weight, r = decision.count, decision.weight, decision.factor
     if options.split_weights == "count":
@@ -482,18 +497,21 @@ def _branch_step(options: PathOptions, state: BranchState, scene, params: PathPa
     else:
         nee = jnp.zeros(3, jnp.float32)
 
-    # --- push continuations 1 … count - 1 ------------------------------------------
-    pushes = jnp.where(survive & ~resume, count - 1, 0)
-    j = jnp.arange(capacity, dtype=jnp.int32) - stack.size + 1
-    write = (j >= 1) & (j <= pushes)
+    # --- one slot changes: a split writes its entry, a resume advances the top -----
+    push = survive & (count > 1)
+    slot = jnp.arange(capacity, dtype=jnp.int32)
+    new = push & (slot == stack.size)
+    advance = resume & (slot == top)
 
-    def put(new, old):
-        mask = write.reshape(write.shape + (1,) * (jnp.ndim(old) - 1))
-        return jnp.where(mask, new, old)
+    def put(value, old):
+        mask = new.reshape(new.shape + (1,) * (jnp.ndim(old) - 1))
+        return jnp.where(mask, value, old)
 
-    size = stack.size + pushes
-    # --- end of a branch: pop the next continuation, or end the sample -------------
-    pop = ~survive & (size > 0)
+    size = (
+        stack.size
+        + push.astype(jnp.int32)
+        - (resume & (entry.left <= 1)).astype(jnp.int32)
+    )
     stack = BranchStack(
         point=put(point, stack.point),
         normal=put(n, stack.normal),
@@ -501,14 +519,17 @@ def _branch_step(options: PathOptions, state: BranchState, scene, params: PathPa
         throughput=put(beta * weight, stack.throughput),
         depth=put(k, stack.depth),
         seed=put(key.seed, stack.seed),
-        branch=put(j.astype(jnp.uint32), stack.branch),
-        size=jnp.where(pop, size - 1, size),
+        branch=jnp.where(new, jnp.uint32(1), stack.branch + advance.astype(jnp.uint32)),
+        left=jnp.where(new, count - 1, stack.left - advance.astype(jnp.int32)),
+        size=size,
     )
+    # --- end of a branch: resume the next continuation, or end the sample ---------
+    pop = ~survive & (size > 0)
     path_state = PathState(
         key=key,
         origin=ops.spawn(scene, point, n, wi),
         direction=wi,
-        throughput=beta_next * weight,
+        throughput=beta * bsdf_weight * weight,
         nee=nee,
         depth=k + 1,
         pdf_dir=pdf_dir,

@@ -146,8 +146,8 @@ def decide(termination: Termination, v: Vertex, u, limit=None) -> Decision:
     ``max_factor <= 1`` this is ``count = [u < r]``.
 
     ``limit`` (traced, >= 1), when given, caps the factor: r' = min(r, limit), and the
-    decision is drawn for r' (weight 1/r').  A walk whose branch stack has ``free``
-    slots left passes ``free + 1``: then count <= free + 1 and E[count · weight] is
+    decision is drawn for r' (weight 1/r').  The path walk passes 1 when its branch
+    stack is full (no split then) and ``max_factor`` otherwise: E[count · weight] is
     still 1, so bounding the stack this way is unbiased (only the variance changes).
     """
     r = jnp.asarray(termination.policy.factor(termination.params, v), jnp.float32)

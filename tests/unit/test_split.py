@@ -148,12 +148,24 @@ def test_every_branch_is_walked_and_counted(capacity, rays):
     """Furnace, cosine sampling, r = 2 at depths 0..2 then stop: every sample makes
     1 + 2 + 4 + 8 = 15 vertices (one ray each) when the stack holds them, and is
     exactly L_0 + L_1 + L_2 + L_3 = 1.875 whatever the capacity: a full stack cuts the
-    factor to what fits and reweights (r' = free + 1 = 1: no split), so the estimate
-    stays exact.  Capacity 1: x_0 splits, then each branch finds its vertices at
-    depths 1..3 splitting only where the stack is empty: 1 + 3 + 3 + 3 = 10 vertices
-    (capacity 2: 1 + 3 + 3 + 7 = 14, counted by hand)."""
+    factor to r' = 1 (no split) and reweights, so the estimate stays exact.
+    Capacity 1: x_0 splits, then each branch finds its vertices at depths 1..3
+    splitting only where the stack is empty: 1 + 3 + 3 + 3 = 10 vertices (capacity 2:
+    1 + 3 + 3 + 7 = 14, counted by hand)."""
     values, info = _samples(T.Split(2.0, 0, 3), n=8, branch_stack=capacity)
     np.testing.assert_allclose(values, 1.875, rtol=1e-6)
+    assert set(info.rays.tolist()) == {rays}
+
+
+@pytest.mark.parametrize("capacity, rays", [(2, 13), (1, 9)])
+def test_a_split_vertex_takes_one_slot_whatever_its_count(capacity, rays):
+    """r = 3 at depths 0 and 1: 1 + 3 + 9 = 13 vertices with two slots (one per split
+    vertex: x_0's two waiting continuations share one).  With one slot, x_0's slot
+    stays taken until its last continuation resumes: continuations 0 and 1 cannot
+    split at x_1 (2 vertices each), the last one can (1 + 3): 1 + 2 + 2 + 4 = 9.
+    Exactly L_0 + L_1 + L_2 = 1.75 either way."""
+    values, info = _samples(T.Split(3.0, 0, 2), n=8, branch_stack=capacity)
+    np.testing.assert_allclose(values, 1.75, rtol=1e-6)
     assert set(info.rays.tolist()) == {rays}
 
 
