@@ -52,7 +52,12 @@ from mcrender.scenes import base
 from mcrender.types import Estimator, Hit, Ray, StepOutput
 
 __all__ = [
-    "AreaOptions", "AreaParams", "AreaConfig", "build", "term_cost", "term_dimension"
+    "AreaOptions",
+    "AreaParams",
+    "AreaConfig",
+    "build",
+    "term_cost",
+    "term_dimension",
 ]
 
 LIGHT_SELECTION = ("power", "uniform", "area")
@@ -261,7 +266,9 @@ def _step(options: AreaOptions, state: AreaState, scene, params: AreaParams):
     # --- how many terms: the policy acts on the term index ----------------------------
     u = streams.uniforms(state.key, k + 1, 3)[0]
     decision = termination.decide(
-        params.termination, termination.vertex(k, jnp.ones(3, jnp.float32)), u
+        params.termination,
+        termination.vertex(k, jnp.ones(3, jnp.float32), query=state.key.query),
+        u,
     )
     rr_weight, p = decision.weight, decision.factor
     survive = (decision.count > 0) & x0.valid

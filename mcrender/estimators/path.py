@@ -293,7 +293,7 @@ def _nee(options, ops, scene, params, key, k, point, n, albedo, beta, rr_weight,
         c = jnp.where(ok, nee, 0.0)
         shadow = termination.decide(
             params.shadow,
-            termination.vertex(k, c, light.point, light.normal),
+            termination.vertex(k, c, light.point, light.normal, key.query),
             streams.uniforms(key, k + 1, 2)[0],
         )
         p_trace = shadow.factor
@@ -327,7 +327,9 @@ def _step(options: PathOptions, state, scene, params: PathParams):
 
     # --- termination: compute term k + 1 or stop -------------------------------------
     decision = termination.decide(
-        params.termination, termination.vertex(k, beta_next, hit.point, n), u[2]
+        params.termination,
+        termination.vertex(k, beta_next, hit.point, n, state.key.query),
+        u[2],
     )
     rr_weight, p = decision.weight, decision.factor
     survive = (decision.count > 0) & hit.valid
@@ -470,7 +472,7 @@ def _branch_step(options: PathOptions, state: BranchState, scene, params: PathPa
     # stack the factor is cut to r' = min(r, 1).
     decision = termination.decide(
         params.termination,
-        termination.vertex(k, beta * albedo, point, n),
+        termination.vertex(k, beta * albedo, point, n, key.query),
         u[2],
         limit=jnp.where(
             stack.size >= capacity, 1.0, params.termination.policy.max_factor

@@ -69,22 +69,28 @@ class Vertex(NamedTuple):
     termination weights (for a shadow-ray decision: the unoccluded contribution).
     ``point`` and ``normal`` locate the vertex (zeros where the walk has none, as in
     the per-term estimators), for policies that learn per region of the scene.
+    ``query`` is the walk's query (the pixel of an image: the ``query`` word of its
+    sample's address, 0 where the walk does not say), for policies that normalise
+    by the query's own estimate (EARS, ADRRS).  A factor may depend on anything the
+    walk knows before its decision, never on the sample's future.
     """
 
     depth: jax.Array  # int32 []: k, the decision is whether to compute term k + 1
     throughput: jax.Array  # [3]
     point: jax.Array  # [3]
     normal: jax.Array  # [3]
+    query: jax.Array  # uint32 []: the query (pixel) of the walk
 
 
-def vertex(depth, throughput, point=None, normal=None) -> Vertex:
-    """A :class:`Vertex`; ``point`` and ``normal`` default to zeros."""
+def vertex(depth, throughput, point=None, normal=None, query=None) -> Vertex:
+    """A :class:`Vertex`; ``point`` and ``normal`` default to zeros, ``query`` to 0."""
     zero = jnp.zeros(3, jnp.float32)
     return Vertex(
         depth=depth,
         throughput=throughput,
         point=zero if point is None else point,
         normal=zero if normal is None else normal,
+        query=jnp.zeros((), jnp.uint32) if query is None else query,
     )
 
 
@@ -130,9 +136,9 @@ def bind(policy: TerminationPolicy, params) -> Termination:
 
 
 def survival_probability(termination: Termination, throughput, depth, point=None,
-                         normal=None):  # fmt: skip
+                         normal=None, query=None):  # fmt: skip
     """r at a vertex of depth ``depth`` with ``throughput`` (float32)."""
-    v = vertex(depth, throughput, point, normal)
+    v = vertex(depth, throughput, point, normal, query)
     return jnp.asarray(
         termination.policy.factor(termination.params, v), jnp.float32
     ).astype(jnp.float32)

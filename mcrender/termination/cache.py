@@ -23,13 +23,15 @@ a continuation (the quantities of Rath et al. 2022).  Only walks that go on are
 recorded: their futures are samples of the continuation (the coin is independent of
 them), so s1/n is unbiased for the mean whatever the training policy was.
 
-Beside the cells the cache holds the *query-level* normalisation: the mean I, the
-per-sample variance V and the mean cost C (rays per sample) of the estimate.  For
-one query (the sphere scenes) these are that query's; for an image they are one
-scalar per image (I: the mean over pixels of the pixel means, V: the mean over
-pixels of the per-pixel variances, robustly clamped, C: the mean rays per sample) --
-a simplification of the papers' per-pixel values, since a vertex does not know which
-pixel its walk belongs to.
+Beside the cells the cache holds the *query-level* normalisation, per query (the
+pixel of an image, as the papers have it; the one query of a sphere row): the mean
+I_q, the per-sample variance V_q and the mean cost C_q (rays per sample) of the
+query's estimate, read at a vertex through its ``query`` (:class:`~.base.Vertex`).
+The training (:mod:`.training`) fills them robustly (shrunk towards the image-wide
+relative variance where a pixel has few samples); beside them it keeps the
+image-wide scalars I, V, C, which a query outside the arrays (or one the training
+left at 0) falls back to.  ``per_query = False`` (:func:`with_query_stats`) keeps
+one entry: every query reads the image-wide values (the earlier behaviour).
 
 Robustness.  :func:`accumulate` winsorises each new record F at ``outlier`` times
 the provisional mean of its cell (the cell's previous sums plus the new batch, after
@@ -37,7 +39,8 @@ a global clamp at the batch's ``quantile``): one firefly cannot dominate a cell'
 second moment.  Sums over iterations are merged by adding them (statistics weighted
 by their sample counts).
 
-An empty cache (:func:`empty`) has n = 0 everywhere and I = V = C = 0: the policies
+An empty cache (:func:`empty`) has n = 0 everywhere, I = V = C = 0 and one query: the
+policies
 then fall back to classic throughput roulette (see :mod:`.ears`).
 
 References:
@@ -68,6 +71,7 @@ __all__ = [
     "lookup",
     "accumulate",
     "with_query_stats",
+    "query_stats",
     "is_trained",
     "summary",
 ]
@@ -89,9 +93,12 @@ class Cache(NamedTuple):
     sum_value: jax.Array  # [D, R, R, R] Σ F
     sum_square: jax.Array  # [D, R, R, R] Σ F²
     sum_cost: jax.Array  # [D, R, R, R] Σ c (rays beyond the vertex)
-    query_mean: jax.Array  # [] I, luminance (0: untrained)
+    query_mean: jax.Array  # [] I, luminance (0: untrained), image-wide
     query_variance: jax.Array  # [] V, per-sample variance of the estimate
     query_cost: jax.Array  # [] C, rays per sample
+    pixel_mean: jax.Array  # [Q] I_q of each query (0: use I)
+    pixel_variance: jax.Array  # [Q] V_q
+    pixel_cost: jax.Array  # [Q] C_q
     min_count: jax.Array  # [] a cell with fewer records counts as empty
     train_seconds: jax.Array  # [] wall time of the training that filled it
 
@@ -156,6 +163,9 @@ def empty(scene_or_bounds, resolution: int = 8, depth_bins: int = 1,
         query_mean=zero,
         query_variance=zero,
         query_cost=zero,
+        pixel_mean=zero[None],
+        pixel_variance=zero[None],
+        pixel_cost=zero[None],
         min_count=jnp.asarray(float(min_count), jnp.float32),
         train_seconds=zero,
     )
@@ -172,8 +182,10 @@ def cell_index(cache: Cache, point, depth):
 
 def is_trained(cache: Cache):
     """bool []: the query statistics are set (I, V, C > 0)."""
-    return (cache.query_mean > 0.0) & (cache.query_variance > 0.0) & (
-        cache.query_cost > 0.0
+    return (
+        (cache.query_mean > 0.0)
+        & (cache.query_variance > 0.0)
+        & (cache.query_cost > 0.0)
     )
 
 
@@ -223,13 +235,41 @@ def accumulate(cache: Cache, cell, value, cost, valid, outlier=20.0, quantile=0.
     )
 
 
-def with_query_stats(cache: Cache, mean, variance, cost) -> Cache:
-    """The cache with the query-level I, V, C replaced."""
+def with_query_stats(cache: Cache, mean, variance, cost, per_query=None) -> Cache:
+    """The cache with the image-wide I, V, C replaced, and the per-query arrays:
+    ``per_query = (I_q, V_q, C_q)`` ([Q] each), or None for one entry (every query
+    reads I, V, C)."""
     f = jnp.float32
+    if per_query is None:
+        per_query = (np.zeros(1),) * 3
+    pm, pv, pc = (jnp.asarray(x, f).reshape(-1) for x in per_query)
+    if not pm.shape == pv.shape == pc.shape:
+        raise ValueError("the per-query arrays must have one shape")
     return cache._replace(
         query_mean=jnp.asarray(mean, f),
         query_variance=jnp.asarray(variance, f),
         query_cost=jnp.asarray(cost, f),
+        pixel_mean=pm,
+        pixel_variance=pv,
+        pixel_cost=pc,
+    )
+
+
+def query_stats(cache: Cache, query):
+    """(I_q, V_q, C_q) of ``query`` (uint32 []), each the image-wide value where the
+    query is outside the arrays or its entry is not positive."""
+    q = jnp.asarray(query).astype(jnp.int32)
+    inside = (q >= 0) & (q < cache.pixel_mean.shape[0])
+    i = jnp.clip(q, 0, cache.pixel_mean.shape[0] - 1)
+
+    def pick(per, whole):
+        value = per[i]
+        return jnp.where(inside & (value > 0.0), value, whole)
+
+    return (
+        pick(cache.pixel_mean, cache.query_mean),
+        pick(cache.pixel_variance, cache.query_variance),
+        pick(cache.pixel_cost, cache.query_cost),
     )
 
 
@@ -246,5 +286,6 @@ def summary(cache: Cache) -> dict:
         "query_mean": float(cache.query_mean),
         "query_variance": float(cache.query_variance),
         "query_cost": float(cache.query_cost),
+        "queries": int(cache.pixel_mean.shape[0]),
         "train_seconds": float(cache.train_seconds),
     }

@@ -4,11 +4,12 @@
 Both decide the factor r at a vertex x of throughput T (the luminance of the weight
 a continuation carries before the decision, throughput × albedo) from the cell of x:
 M1 = the mean radiance beyond x per unit throughput, M2 its second moment, c the mean
-rays of a continuation, and the query-level mean I, variance V and cost C of the
-estimate (one query, or one scalar per image: :mod:`.cache`).
+rays of a continuation, and the mean I, variance V and cost C of the estimate of the
+vertex's own query (its pixel, ``Vertex.query``; learned per pixel by the training,
+with the image-wide values as fallback: :mod:`.cache`), as in both papers.
 
 ADRRS (weight window).  The ratio of the path's expected contribution to the
-query's estimate, t = T M1 / I, is 1 on average at the first vertex.  With a window
+pixel's estimate, t = T M1 / I, is 1 on average at the first vertex.  With a window
 [l, u] = [2/(1+s), 2s/(1+s)] of width ratio s (``window``, the paper's default 5)
 around 1: r = t outside the window (roulette below it, splitting above it: the
 survivors, resp. the continuations, then carry ratio 1, the window's centre, as in
@@ -48,7 +49,8 @@ where the throughput is, so the policies are unbiased whatever was learned
 
 Config keys (both): ``resolution`` (R), ``depth_bins`` (D), ``train_iterations``,
 ``train_samples`` (walks per pass, over all queries), ``train_vertices`` (vertices
-recorded per walk), ``min_count``, ``r_min``, ``r_max``; ``window`` (ADRRS).
+recorded per walk), ``min_count``, ``r_min``, ``r_max``, ``per_pixel`` (false: one
+image-wide I, V, C, the earlier normalisation); ``window`` (ADRRS).
 A policy with r_max > 1 may split: only the path estimator (its branch stack)
 takes it.
 
@@ -116,20 +118,24 @@ def _throughput(v: base.Vertex):
 
 
 def ears_factor(params: EarsParams, v: base.Vertex):
-    """r = clamp(T sqrt(M2 C / (V c)), r_min, r_max) where the cell is known."""
+    """r = clamp(T sqrt(M2 C / (V c)), r_min, r_max) where the cell is known (V, C:
+    the vertex's query's)."""
     cache = params.cache
     cell = cache_lib.lookup(cache, v.point, v.depth)
-    scale = cache.query_cost / jnp.maximum(cache.query_variance * cell.cost, 1e-30)
+    _, variance, cost = cache_lib.query_stats(cache, v.query)
+    scale = cost / jnp.maximum(variance * cell.cost, 1e-30)
     r = _throughput(v) * jnp.sqrt(jnp.maximum(cell.second, 0.0) * scale)
     r = jnp.clip(r, params.r_min, params.r_max)
     return jnp.where(cell.known, r, _fallback(v)).astype(jnp.float32)
 
 
 def adrrs_factor(params: AdrrsParams, v: base.Vertex):
-    """r = t = T M1 / I outside the window [2/(1+s), 2s/(1+s)], else 1; clamped."""
+    """r = t = T M1 / I outside the window [2/(1+s), 2s/(1+s)], else 1; clamped (I:
+    the vertex's query's)."""
     cache = params.cache
     cell = cache_lib.lookup(cache, v.point, v.depth)
-    ratio = _throughput(v) * cell.mean / jnp.maximum(cache.query_mean, 1e-30)
+    mean, _, _ = cache_lib.query_stats(cache, v.query)
+    ratio = _throughput(v) * cell.mean / jnp.maximum(mean, 1e-30)
     lower = 2.0 / (1.0 + params.window)
     upper = params.window * lower
     r = jnp.where((ratio < lower) | (ratio > upper), ratio, 1.0)
@@ -200,8 +206,9 @@ def walk_options(estimator_settings, vertices: int) -> training.WalkOptions:
     get = getattr
     return training.WalkOptions(
         nee=bool(get(estimator_settings, "nee", True)),
-        direction_sampling=str(get(estimator_settings, "direction_sampling",
-                                   "cosine")),  # fmt: skip
+        direction_sampling=str(
+            get(estimator_settings, "direction_sampling", "cosine")
+        ),  # fmt: skip
         light_selection=str(get(estimator_settings, "light_selection", "power")),
         vertices=int(vertices),
     )
@@ -249,6 +256,11 @@ class LearnedConfig(base.PolicyConfig):
     r_max: float = schema.setting(
         R_HIGH, "largest factor (splitting; 1: roulette only)", default=R_MAX
     )
+    per_pixel: bool = schema.setting(
+        schema.Boolean(),
+        "normalise by each pixel's (query's) estimate; false: one image-wide value",
+        default=True,
+    )  # fmt: skip
 
     def __post_init__(self):
         if self.resolution**3 * self.depth_bins > cache_lib.MAX_CELLS:
@@ -287,7 +299,7 @@ class LearnedConfig(base.PolicyConfig):
             iterations=self.train_iterations, samples=self.train_samples,
             options=walk_options(estimator_settings, self.train_vertices),
             min_count=self.min_count, leak_addresses=leak_addresses,
-            on_progress=on_progress,
+            per_query=self.per_pixel, on_progress=on_progress,
         )  # fmt: skip
 
     def trained(
@@ -312,7 +324,7 @@ class LearnedConfig(base.PolicyConfig):
         return (
             f"{self.name} {self.resolution}^3x{self.depth_bins} "
             f"r=[{self.r_min:g},{self.r_max:g}]"
-        )
+        ) + ("" if self.per_pixel else " image-norm")
 
     @property
     def variant(self) -> str:
@@ -357,4 +369,3 @@ class AdrrsConfig(LearnedConfig):
 
     def columns(self) -> dict:
         return {**super().columns(), "window": self.window}
-

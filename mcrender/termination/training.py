@@ -8,7 +8,9 @@ adjoint-driven policies are classic throughput roulette), records at each of the
 first ``vertices`` vertices of every walk (cell, radiance beyond the vertex per unit
 throughput F, rays beyond c; :mod:`.cache`) and adds the records to the cache's
 sums; the query statistics (I, V, C) are the count-weighted mean of the estimates of
-every pass, and V and C those of the pass of best measured efficiency 1/(V C).
+every pass, and V and C those of the pass of best measured efficiency 1/(V C), both
+image-wide and per query (each pixel's, shrunk towards the image-wide relative
+values where it has few samples: :func:`_per_query`).
 (Not the last pass's: the training walks do not split, so under a policy that
 would split their variance overstates the render's, and feeding it back lowers r,
 which raises the variance again: a runaway, measured on the skylight room with a
@@ -138,7 +140,9 @@ def _first_vertex_factors(cam, policy, scene):
 
     def one(i, u):
         hit = ops.intersect(scene, camera_lib.ray(cam, i, u))
-        r = base.survival_probability(policy, hit.albedo, 0, hit.point, hit.normal)
+        r = base.survival_probability(
+            policy, hit.albedo, 0, hit.point, hit.normal, i.astype(jnp.uint32)
+        )
         return jnp.where(hit.valid, r, 0.0)
 
     return jax.vmap(one)(index, half)
@@ -227,7 +231,9 @@ def record(opts: WalkOptions, policy: base.Termination, cache: cache_lib.Cache,
                                      hit.albedo)  # fmt: skip
         # --- the policy's decision (roulette only while training) ---------------
         shown = beta * hit.albedo
-        r = base.survival_probability(policy, shown, k, hit.point, hit.normal)
+        r = base.survival_probability(
+            policy, shown, k, hit.point, hit.normal, key.query
+        )
         r = jnp.minimum(r, 1.0)
         survive = (u[2] < r) & hit.valid
         w = jnp.where(r > 0.0, 1.0 / jnp.where(r > 0.0, r, 1.0), 0.0)
@@ -298,6 +304,33 @@ def _walks(opts, cam, policy, cache, scene, rays: Ray, seed, n_queries, spp,
     return Records(*(np.concatenate(parts) for parts in zip(*out, strict=True)))
 
 
+#: pseudo-samples of the image-wide value that each query's statistics are shrunk
+#: towards (:func:`_per_query`)
+PRIOR_SAMPLES = 8.0
+#: a query's V_q stays within these factors of its shrinkage target
+RELATIVE_RANGE = (1e-3, 1e3)
+
+
+def _per_query(mean_q, n_q, variance_q, rays_q, spp, mean, variance, rays):
+    """Robust per-query (I_q, V_q, C_q) from one query's training samples.
+
+    I_q: the query's mean over every pass (n_q samples), shrunk towards the
+    image-wide I with :data:`PRIOR_SAMPLES` pseudo-samples; V_q and C_q: the
+    variance and mean rays of the query's samples in the pass of best efficiency
+    (``spp`` each), shrunk the same way towards the image-wide *relative* variance
+    at the query's mean, V I_q² / I², and towards C; V_q is then clamped to
+    :data:`RELATIVE_RANGE` times that target.  A query with few samples (or a dark
+    pixel: I_q = 0 in training) so reads nearly the image-wide relative values.
+    """
+    w0 = PRIOR_SAMPLES
+    i_q = (n_q * mean_q + w0 * mean) / (n_q + w0)
+    target = variance * (i_q / mean) ** 2 if mean > 0.0 else np.full_like(i_q, variance)
+    v_q = (spp * variance_q + w0 * target) / (spp + w0)
+    v_q = np.clip(v_q, RELATIVE_RANGE[0] * target, RELATIVE_RANGE[1] * target)
+    c_q = (spp * rays_q + w0 * rays) / (spp + w0)
+    return i_q, v_q, c_q
+
+
 def _query_stats(estimate: np.ndarray, n_queries: int, spp: int):
     """(variance, robustly) of the per-sample estimates of one pass.
 
@@ -327,6 +360,7 @@ def train(
     min_count: int = 4,
     outlier: float = 20.0,
     leak_addresses: bool = False,
+    per_query: bool = True,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> TrainResult:
     """Fill a cache in ``iterations`` passes of ``samples`` walks each.
@@ -345,6 +379,8 @@ def train(
         options: the recording walk's options (match them to the estimator's).
         outlier: the per-cell winsorising factor (:func:`cache.accumulate`).
         leak_addresses: walk the render's own addresses (negative control only).
+        per_query: learn I, V, C per query (pixel; :func:`_per_query`), else one
+            image-wide value for every query.
         on_progress: called with (pass done, iterations) after each pass.
     """
     if iterations < 1 or samples < 1:
@@ -363,6 +399,8 @@ def train(
     cache = cache_lib.empty(scene, resolution, depth_bins, min_count)
     sum_estimate, n_estimate = 0.0, 0
     best = (math.inf, 1.0)  # (V, C) of the most efficient pass so far
+    sum_q = np.zeros(n_queries)  # per query: the sum of its estimates
+    best_q = None  # per query (V_q, C_q) of that pass
     history = []
     for i in range(iterations):
         t0 = time.perf_counter()
@@ -378,9 +416,18 @@ def train(
         n_estimate += rec.estimate.size
         variance = _query_stats(rec.estimate, n_queries, spp)
         rays_mean = float(np.mean(rec.rays, dtype=np.float64))
+        x = rec.estimate.astype(np.float64).reshape(n_queries, spp)
+        sum_q += x.sum(axis=1)
         if variance > 0.0 and variance * rays_mean < best[0] * best[1]:
             best = (variance, rays_mean)
-        cache = cache_lib.with_query_stats(cache, sum_estimate / n_estimate, *best)
+            rays_q = rec.rays.astype(np.float64).reshape(n_queries, spp).mean(axis=1)
+            best_q = (np.var(x, axis=1, ddof=1), rays_q)
+        mean = sum_estimate / n_estimate
+        stats_q = None
+        if per_query and best_q is not None and n_queries > 1:
+            n_q = (i + 1) * spp
+            stats_q = _per_query(sum_q / n_q, n_q, *best_q, spp, mean, *best)
+        cache = cache_lib.with_query_stats(cache, mean, *best, stats_q)
         history.append({
             "mean": float(np.mean(rec.estimate, dtype=np.float64)),
             "variance": variance,
