@@ -11,7 +11,9 @@ splitting r = 1.5 truncated after 4 bounces.  With ``--baseline`` the package of
 that commit (``bench_ab.import_baseline``) runs the same renders, interleaved repeat
 by repeat, so a change of machine load hits both alike.  Reported per side, scene
 and policy: the median render seconds per sample (compilation excluded), rays per
-sample, mean pixel variance, 1/(variance x rays) and the load average.
+sample, mean pixel variance, 1/(variance x rays), the lanes' occupancy and the load
+average.  EARS is normalised image-wide unless ``--per-pixel`` (a baseline from before
+per-pixel normalisation then runs the same policy).
 """
 
 from __future__ import annotations
@@ -52,7 +54,10 @@ def renders(pkg, args):
         loaded = mesh.load(scene_name)
         scene = loaded.scene
         cam = loaded.camera.with_resolution(args.size, args.size)
-        ears = T.EarsConfig(train_samples=args.train_samples)
+        extra = {}
+        if "per_pixel" in {f.name for f in dataclasses.fields(T.EarsConfig)}:
+            extra["per_pixel"] = args.per_pixel  # a baseline may predate it
+        ears = T.EarsConfig(train_samples=args.train_samples, **extra)
         trained = not args.policies or "ears" in args.policies.split(",")
         policies = {
             "classic": T.ThroughputRoulette(0, 0.95),
@@ -86,6 +91,11 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", default="cornell-box,skylight-room")
     parser.add_argument("--train-samples", type=int, default=1 << 16)
     parser.add_argument("--policies", default="", help="comma-separated subset")
+    parser.add_argument(
+        "--per-pixel", action="store_true",
+        help="EARS normalised per pixel (default: image-wide, as a baseline before "
+        "per-pixel normalisation has it: the same policy on both sides)",
+    )  # fmt: skip
     parser.add_argument(
         "--stack", type=int, default=0, help="branch stack (0: default)"
     )

@@ -58,13 +58,18 @@ def _truth(scene) -> float:
     return float(np.dot([0.2126, 0.7152, 0.0722], analytic.radiance(scene)))
 
 
-def _measure(scene, cfg, nee, seed, n=N, leak=False, **options):
+def _measure(scene, cfg, nee, seed, n=N, leak=False, queries=1, **options):
+    """The luminance moments of n samples (pooled over ``queries`` copies of the
+    query ray, each with its own per-query statistics in the cache)."""
     settings = path.PathConfig(nee=nee)
-    result = cfg.train(settings, scene, RAY, seed, leak_addresses=leak)
+    rays = Ray(*(np.tile(x, (queries, 1)) for x in RAY))
+    result = cfg.train(settings, scene, rays, seed, leak_addresses=leak)
     est = path.build(path.PathOptions(nee=nee, **options))
     params = path.PathParams(cfg.bind(result.cache))
-    run = harness.run(est, scene, RAY, params, n, seed=seed, record_depth=1)
-    return moments.Moments(*(np.asarray(f)[0, 3] for f in run.estimate))
+    run = harness.run(est, scene, rays, params, n // queries, seed=seed,
+                      record_depth=1)  # fmt: skip
+    y = moments.Moments(*(np.asarray(f)[:, 3] for f in run.estimate))
+    return moments.reduce(y, axis=0)
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}-nee{c[2]}")
@@ -89,16 +94,21 @@ def _leak_config():
                         train_samples=LEAK_N)  # fmt: skip
 
 
-def test_negative_control_a_cache_that_leaks_the_sample_is_rejected(seed):
+@pytest.mark.parametrize("queries", [1, 16])
+def test_negative_control_a_cache_that_leaks_the_sample_is_rejected(queries, seed):
+    """With 16 queries the cache also holds per-query I, V, C learned from the
+    measured samples themselves (per-pixel normalisation): still rejected."""
     scene = SCENES["cap"]()
-    y = _measure(scene, _leak_config(), True, seed, n=LEAK_N, leak=True)
-    assert mean_test(y, _truth(scene), ALPHA).reject, float(y.mean)
+    y = _measure(scene, _leak_config(), True, seed, n=LEAK_N, leak=True,
+                 queries=queries)  # fmt: skip
+    assert mean_test(y, _truth(scene), sidak(ALPHA, 2)).reject, float(y.mean)
 
 
-def test_the_same_cache_at_disjoint_addresses_is_unbiased(seed):
+@pytest.mark.parametrize("queries", [1, 16])
+def test_the_same_cache_at_disjoint_addresses_is_unbiased(queries, seed):
     scene = SCENES["cap"]()
-    y = _measure(scene, _leak_config(), True, seed, n=LEAK_N)
-    assert not mean_test(y, _truth(scene), ALPHA).reject, float(y.mean)
+    y = _measure(scene, _leak_config(), True, seed, n=LEAK_N, queries=queries)
+    assert not mean_test(y, _truth(scene), sidak(ALPHA, 2)).reject, float(y.mean)
 
 
 SIZE, SPP, BLOCK = 16, 32, 4

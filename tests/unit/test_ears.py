@@ -168,9 +168,7 @@ def test_roulette_always_off_is_detected():
     def broken(params, v):  # the factor of EARS floored at 1
         return jnp.maximum(T.ears.ears_factor(params, v), 1.0)
 
-    policy = T.bind(
-        T.TerminationPolicy("broken", broken, 8.0), T.EARS(cache).params
-    )
+    policy = T.bind(T.TerminationPolicy("broken", broken, 8.0), T.EARS(cache).params)
     pts = np.concatenate([BRIGHT, DARK])
     assert does_roulette_and_split(_factors(policy, [0.5] * 3, pts)) == (False, True)
     good = does_roulette_and_split(_factors(T.EARS(cache), [0.5] * 3, pts))
@@ -287,3 +285,83 @@ def test_skylight_generator_reproduces_the_shipped_scene(tmp_path):
     loaded = mesh.load(skylight.NAME)
     assert skylight.NAME in mesh.builtin_scenes()
     assert loaded.scene.v0.shape[0] < 500 and loaded.camera is not None
+
+
+# --- per-pixel normalisation --------------------------------------------------------
+
+
+def test_query_stats_read_the_vertex_query_with_the_image_wide_fallback():
+    cache = cache_lib.with_query_stats(
+        _two_cell_cache(), 1.0, 1.0, 4.0,
+        (np.array([2.0, 0.0, 0.5]), np.array([4.0, 0.0, 0.25]),
+         np.array([8.0, 0.0, 2.0])),
+    )  # fmt: skip
+    for query, want in [(0, (2.0, 4.0, 8.0)), (1, (1.0, 1.0, 4.0)),
+                        (2, (0.5, 0.25, 2.0)), (7, (1.0, 1.0, 4.0))]:  # fmt: skip
+        got = cache_lib.query_stats(cache, jnp.uint32(query))
+        np.testing.assert_allclose([float(x) for x in got], want)
+    # EARS: r = T sqrt(M2 C_q / (V_q c)); query 2 has C/V = 8 against 4 at query 1
+    policy = T.EARS(cache)
+    t = jnp.full(3, 0.05, jnp.float32)
+
+    def r(query):
+        v = T.vertex(jnp.int32(1), t, jnp.asarray(BRIGHT[0]), None, jnp.uint32(query))
+        return float(T.decide(policy, v, 0.0).factor)
+
+    assert r(2) == pytest.approx(r(1) * math.sqrt(2.0), 1e-5)
+    assert r(7) == pytest.approx(r(1), 1e-6)
+
+
+def test_the_walks_pass_their_query_to_the_policy():
+    """A factor of 0 at query 1 ends its walks at the first vertex; the other
+    query's walks go on: the classic walk and the split walk (stack) alike."""
+    rays = Ray(np.tile(RAY.origin, (2, 1)), np.tile(RAY.direction, (2, 1)))
+    for top in (1.0, 2.0):
+
+        def factor(params, v):
+            return jnp.where(v.query == 1, 0.0, params)
+
+        policy = T.bind(T.TerminationPolicy("by-query", factor, top), jnp.float32(0.5))
+        run = harness.run(path.build(), _cap(), rays, path.PathParams(policy), 256,
+                          seed=3)  # fmt: skip
+        length = np.asarray(run.path_length.mean)
+        assert length[1] == 0.0 and length[0] > 0.5, (top, length)
+
+
+def test_training_on_an_image_learns_one_entry_per_pixel():
+    loaded = mesh.load("cornell-box")
+    cam = loaded.camera.with_resolution(4, 4)
+    settings = path.PathConfig(nee=True)
+    for per_pixel, queries in ((True, 16), (False, 1)):
+        cfg = T.EarsConfig(resolution=4, train_iterations=2, train_samples=512,
+                           per_pixel=per_pixel)  # fmt: skip
+        cache = cfg.train(settings, loaded.scene, cam, seed=1).cache
+        assert cache.pixel_mean.shape == (queries,)
+        assert cache_lib.summary(cache)["queries"] == queries
+        if per_pixel:
+            assert np.all(np.asarray(cache.pixel_variance) > 0)
+            assert np.all(np.asarray(cache.pixel_cost) >= 1.0)
+    assert "image-norm" in T.EarsConfig(per_pixel=False).label
+    # one query (a sphere row): one entry, the image-wide values
+    result = T.EarsConfig(train_samples=256, train_iterations=1).train(
+        settings, _cap(), RAY, seed=1
+    )
+    assert result.cache.pixel_mean.shape == (1,)
+    got = cache_lib.query_stats(result.cache, jnp.uint32(0))
+    want = (result.cache.query_mean, result.cache.query_variance,
+            result.cache.query_cost)  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_per_query_statistics_shrink_towards_the_image_wide_relative_values():
+    mean, variance, rays = 2.0, 8.0, 4.0  # relative variance 2
+    i_q, v_q, c_q = training._per_query(
+        np.array([0.0, 1.0, 4.0]), 1e6, np.array([0.0, 2.0, 1e9]),
+        np.array([1.0, 4.0, 10.0]), 2, mean, variance, rays,
+    )  # fmt: skip
+    # I_q: a million samples, nearly the query's own mean (a dark one stays > 0)
+    assert 0.0 < i_q[0] < 1e-4 and i_q[1] == pytest.approx(1.0, 1e-5)
+    # V_q from 2 samples: mostly the target 2 I_q^2, clamped to 1e3 times it
+    assert v_q[1] == pytest.approx((2 * 2.0 + 8 * 2.0 * i_q[1] ** 2) / 10)
+    assert v_q[2] == pytest.approx(1e3 * 2.0 * i_q[2] ** 2)
+    assert c_q[0] == pytest.approx((2 * 1.0 + 8 * 4.0) / 10)
