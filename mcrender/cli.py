@@ -49,10 +49,12 @@ class _Job:
     session (processes, checkpoint, time limit).  Only the ``writer`` (process 0)
     shows progress and writes; a time limit becomes :class:`_Incomplete`."""
 
-    def __init__(self, args, command: str, output, config_text: str, seed):
+    def __init__(self, args, command: str, output, config_text: str, seed,
+                 partial: bool = False):  # fmt: skip
         from mcrender.io import checkpoint
 
-        self.args, self.exchange = args, _EXCHANGE
+        self.args, self.exchange, self.partial = args, _EXCHANGE, partial
+        self.session = None
         self.writer = self.exchange is None or self.exchange.index == 0
         settings = {k: v for k, v in vars(args).items() if k not in _JOB_FLAGS}
         self.store = checkpoint.Store(
@@ -77,7 +79,8 @@ class _Job:
         deadline = None if limit is None else time.monotonic() + limit
         store = distributed.shared_store(self.exchange, self.store)
         sess = harness.Session(self.exchange, store, deadline,
-                               self.args.checkpoint_every)  # fmt: skip
+                               self.args.checkpoint_every, self.partial)  # fmt: skip
+        self.session = sess
         self._context = harness.session(sess)
         self._context.__enter__()
         return self
@@ -87,11 +90,20 @@ class _Job:
 
         self._context.__exit__(kind, err, tb)
         if isinstance(err, harness.Stopped):
-            raise _Incomplete(
-                f"{err} of the current harness run; the merged statistics are in "
-                f"{self.store.path}; continue with the same command and --resume"
-            ) from None
+            raise self.incomplete(err) from None
         return False
+
+    @property
+    def stopped(self):
+        """The :class:`~mcrender.stats.harness.Stopped` of a time limit, or None
+        (a partial job's runs returned what they had)."""
+        return None if self.session is None else self.session.stopped
+
+    def incomplete(self, err, written: str = "") -> _Incomplete:
+        return _Incomplete(
+            f"{err} of the current harness run; {written}the merged statistics are "
+            f"in {self.store.path}; continue with the same command and --resume"
+        )
 
     def done(self) -> None:
         """The outputs are written: the checkpoint is no longer needed."""
@@ -244,7 +256,8 @@ def _add_job_flags(parser) -> None:
     group.add_argument(
         "--time-limit", type=_positive_real, default=None, metavar="SECONDS",
         help="stop at the first chunk boundary after SECONDS and write the "
-        "checkpoint (exit status 3); --resume goes on",
+        "checkpoint (exit status 3), and for run the results so far, marked "
+        "partial; --resume goes on",
     )  # fmt: skip
     group.add_argument(
         "--checkpoint-every", type=_positive_real, default=10.0, metavar="SECONDS",
@@ -663,7 +676,7 @@ def _run(args) -> int:
     study = studies.build(cfg)
     out_dir = args.out if args.out is not None else Path("runs") / cfg.name
     results.check_output_dir(out_dir, "output folder")  # before any work
-    job = _Job(args, "run", out_dir, config.to_toml(cfg.raw), cfg.seed)
+    job = _Job(args, "run", out_dir, config.to_toml(cfg.raw), cfg.seed, partial=True)
     with (
         tqdm(
             total=study.total_samples(cfg),
@@ -679,11 +692,18 @@ def _run(args) -> int:
         result = study.run(cfg, on_samples=bar.update)
     if not job.writer:
         return 0
+    stop = job.stopped
+    metadata = getattr(result, "metadata", None)
+    if stop is not None and not (isinstance(metadata, dict) and
+                                 metadata.get("partial")):  # fmt: skip
+        raise job.incomplete(stop)  # a study without partial results
     with results.atomic_directory(out_dir, "run") as tmp:
         written = study.write(result, tmp)
-    job.done()
     print(study.report(result))
     print(f"wrote {', '.join(written)} to {out_dir}/")
+    if stop is not None:  # partial results: the checkpoint stays for --resume
+        raise job.incomplete(stop, f"partial results are in {out_dir}/; ")
+    job.done()
     return 0
 
 

@@ -77,6 +77,8 @@ def render(
         record_depth=record_depth, chunk=chunk, lanes=lanes, on_chunk=on_chunk,
         stream=stream, replicates=replicates,
     )  # fmt: skip
+    if result.partial:  # stopped at a deadline: no partial images (yet)
+        raise harness.stopped()
     scale = result.points if result.replicates else 1
     rgb_m = moments.Moments(*(np.asarray(f)[:, :3] for f in result.estimate))
     shape = (height, width, 3)

@@ -148,6 +148,55 @@ def run_experiment(
     rows: list[Row] = []
     per_bounce: list[Terms] = []
     images: list[dict] = []
+    try:
+        _run_rows(cfg, ray, alpha_row, rows, per_bounce, images, on_samples,
+                  independent_streams, lanes, tail_check)  # fmt: skip
+        stop = None
+    except harness.Stopped as err:  # a time limit: the rows so far (see below)
+        stop = err
+    metadata = run_metadata(cfg, time.perf_counter() - started, alpha_row)
+    metadata["tail_index_samples"] = {  # how the rows' tail_index was measured
+        "max": TAIL_SAMPLES, "batch": TAIL_BATCH, "cost": TAIL_COST,
+        "addresses": "samples [n, n + tail_samples) of each row's query and seed "
+        "(the independent stream, also for randomised-QMC rows; n = R x N there)",
+    }  # fmt: skip
+    if stop is not None:
+        metadata.update(_partial_metadata(cfg, rows, stop))
+    for row in rows:
+        row.alpha_per_row = alpha_row
+    return ExperimentResult(cfg, rows, per_bounce, metadata, images)
+
+
+def _partial_metadata(cfg, rows, stop: harness.Stopped) -> dict:
+    """results.json's account of a run stopped at its time limit: the rows it has
+    (complete ones, and the one it stopped in with the samples it holds), the rows
+    never started (left out), and how to go on."""
+    if not rows:
+        raise stop  # nothing to write but the checkpoint
+    asked = getattr(stop, "asked", None)  # None: stopped before a row had a chunk
+    total = len(cfg.scenes) * len(cfg.estimators)
+    held = [{"label": r.label, "samples": int(r.n), "samples_asked": int(r.n)}
+            for r in rows]  # fmt: skip
+    last = "its last row is complete"
+    if asked is not None:
+        held[-1]["samples_asked"] = int(asked)
+        last = f"its last row holds {rows[-1].n} of {asked} samples"
+    return {
+        "partial": True,
+        "partial_note": (
+            f"stopped at the time limit: {last}; {len(rows)} of {total} rows have "
+            "results (the rows never started are left out); continue with the same "
+            "command and --resume"
+        ),
+        "rows_total": total,
+        "rows_held": held,
+    }
+
+
+def _run_rows(cfg, ray, alpha_row, rows, per_bounce, images, on_samples,
+              independent_streams, lanes, tail_check) -> None:  # fmt: skip
+    """The rows of :func:`run_experiment`, appended to ``rows`` (a row stopped at
+    a time limit holds its partial statistics; then :class:`harness.Stopped`)."""
     for scene_cfg in cfg.scenes:
         if scene_cfg.is_mesh and scene_cfg.pixel is None:
             _run_images(cfg, scene_cfg, rows, images, on_samples, per_bounce, lanes)
@@ -202,7 +251,7 @@ def run_experiment(
             # too (a scrambled point has the law of an independent one)
             tail = (
                 None
-                if reference is None or not tail_check
+                if reference is None or not tail_check or result.partial
                 else _tail_samples(estimator, scene, query, params, result, seed)
             )
             row, bounce = _row(
@@ -219,15 +268,12 @@ def run_experiment(
             )
             rows.append(row)
             per_bounce.append(bounce)
-    metadata = run_metadata(cfg, time.perf_counter() - started, alpha_row)
-    metadata["tail_index_samples"] = {  # how the rows' tail_index was measured
-        "max": TAIL_SAMPLES, "batch": TAIL_BATCH, "cost": TAIL_COST,
-        "addresses": "samples [n, n + tail_samples) of each row's query and seed "
-        "(the independent stream, also for randomised-QMC rows; n = R x N there)",
-    }  # fmt: skip
-    for row in rows:
-        row.alpha_per_row = alpha_row
-    return ExperimentResult(cfg, rows, per_bounce, metadata, images)
+            if result.partial:  # stopped by the time limit: no further row
+                row.verdict = (f"PARTIAL ({row.n} of {result.asked} samples, "
+                               f"time limit): {row.verdict}")  # fmt: skip
+                stop = harness.stopped()
+                stop.asked = result.asked
+                raise stop
 
 
 def _camera(cfg: ExperimentConfig, scene_cfg, loaded):

@@ -62,7 +62,7 @@ from mcrender.stats import moments as mom
 from mcrender.types import Estimator, Ray
 
 __all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count", "grid",
-           "Session", "session", "Stopped", "CheckpointMismatch"]  # fmt: skip
+           "Session", "session", "stopped", "Stopped", "CheckpointMismatch"]  # fmt: skip
 
 #: Rec. 709 luminance weights: the 4th channel of every statistic is Y.
 LUMINANCE = types.LUMINANCE
@@ -111,6 +111,15 @@ class RunResult(NamedTuple):
     #: the moments of the samples themselves
     replicates: int = 0
     points: int = 0
+    #: a run stopped at its session's deadline (``Session(partial=True)``): the
+    #: samples per query it was asked for, ``n`` (the fewest any query holds) being
+    #: fewer; 0 for a complete run
+    asked: int = 0
+
+    @property
+    def partial(self) -> bool:
+        """True for the statistics of a run stopped at its deadline (``asked``)."""
+        return self.asked > 0
 
     @property
     def per_sample_variance(self) -> np.ndarray:
@@ -677,14 +686,21 @@ class Session:
       stopped: the merge is a fixed function of the grid, :class:`_Fold`).
     * ``deadline``: a :func:`time.monotonic` time after which process 0 stops the run
       at the next chunk boundary (:class:`Stopped`, in every process).
+    * ``partial``: at the deadline, process 0's call returns the statistics of the
+      chunks merged so far instead (a :class:`RunResult` with ``asked`` > ``n``,
+      when every block of its queries has a chunk; else :class:`Stopped`), so that
+      what it has can be written; every later call raises :class:`Stopped`.  The
+      stored state is the same: a resumed run gives the bits of one never stopped.
 
     The harness does no I/O itself: the store and the exchange are given to it.
     """
 
     def __init__(self, exchange=None, store=None, deadline: float | None = None,
-                 every: float = 0.0):  # fmt: skip
+                 every: float = 0.0, partial: bool = False):  # fmt: skip
         self.exchange, self.store, self.deadline = exchange, store, deadline
-        self.every = float(every)
+        self.every, self.partial = float(every), bool(partial)
+        #: the :class:`Stopped` of the call a deadline stopped (None before)
+        self.stopped: Stopped | None = None
         self.index = 0 if exchange is None else int(exchange.index)
         self.count = 1 if exchange is None else int(exchange.count)
         loaded = None if store is None else store.load()
@@ -761,6 +777,11 @@ _DEFAULT = Session()
 _SESSION: contextvars.ContextVar[Session] = contextvars.ContextVar(
     "mcrender_harness_session", default=_DEFAULT
 )
+
+
+def stopped() -> Stopped | None:
+    """The :class:`Stopped` of the current session's stopped call (None if none)."""
+    return _SESSION.get().stopped
 
 
 @contextlib.contextmanager
@@ -968,6 +989,10 @@ def run(
             (:func:`run_replicated`), whose statistics are those of the R
             replicate means.
 
+    Returns:
+        The run's statistics; in a partial session stopped by its deadline, those
+        of the chunks merged so far (``asked`` > ``n``, see :class:`Session`).
+
     Raises:
         Stopped: the session's deadline passed (the state is in its store).
         CheckpointMismatch: the session's stored state is of another run.
@@ -984,6 +1009,8 @@ def run(
     n_queries = rays.origin.shape[0]
     qb, sc, group, team = plan = grid(n_queries, n, chunk, lanes)
     sess = _SESSION.get()
+    if sess.stopped is not None:  # a previous call was stopped: nothing more runs
+        raise sess.stopped
     fingerprint = (
         ""
         if sess.store is None
@@ -1008,6 +1035,9 @@ def run(
     layout = (qb, group // team)
     stats, start = _execute(sess, call, tasks, first, programs, fold, busy, layout,
                             on_chunk, fingerprint, before)  # fmt: skip
+    if isinstance(stats, _Partial):  # process 0 at a deadline, Session(partial=True)
+        return _partial_result(stats, tasks, fold, n_queries, qb, n, record_depth,
+                               programs.compile_seconds, start)  # fmt: skip
     if sess.index != 0:  # process 0's merge of every chunk
         result = _result_from(stats, "")
         sess._finish(call, fingerprint, result)
@@ -1037,6 +1067,45 @@ def run(
         sess.exchange.put(f"c{call}/result", _result_arrays(result, ""))
     sess._finish(call, fingerprint, result)
     return result
+
+
+class _Partial(NamedTuple):
+    """What :func:`_execute` returns when a partial session stopped the run."""
+
+    done: int  # chunks merged
+    seconds: float
+    occupancy: float
+
+
+def _partial_result(stopped: _Partial, tasks, fold, n_queries, qb, n, record_depth,
+                    compile_seconds, start) -> RunResult:  # fmt: skip
+    """The statistics of the first ``stopped.done`` chunks of a run (every block has
+    one at least): per query the samples it holds; ``n`` the fewest."""
+    held = np.zeros(-(-n_queries // qb), np.int64)
+    for b, _, ns, _ in tasks[: stopped.done]:
+        held[b] += ns
+    blocks = []
+    for b in range(len(held)):
+        nq = min(qb, n_queries - b * qb)
+        merged = fold.result(b)
+        blocks.append([_head(m, nq) for m in merged[:4]]
+                      + [merged[4][:nq] / held[b]])  # fmt: skip
+    fields = [_concat([b[i] for b in blocks]) for i in range(4)]
+    per_bounce = fields[1]
+    if record_depth == 1:
+        per_bounce = mom.Moments(*(np.asarray(f)[:, None] for f in fields[0]))
+    return RunResult(
+        estimate=fields[0],
+        per_bounce=per_bounce,
+        rays=fields[2],
+        path_length=fields[3],
+        terminated_by_rr=np.concatenate([b[4] for b in blocks]),
+        n=int(held.min()),
+        seconds=stopped.seconds,
+        compile_seconds=compile_seconds,
+        lane_occupancy=stopped.occupancy,
+        asked=int(n),
+    )
 
 
 def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
@@ -1082,8 +1151,8 @@ def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
                 raise Stopped(int(data["samples"]), total)
             return data, start
         if first < len(tasks) and sess._late():
-            _stop(sess, call, fingerprint, fold, first, before, busy, done_samples,
-                  total, exchange, tag)  # fmt: skip
+            return _stop(sess, call, fingerprint, fold, first, before, busy,
+                         done_samples, total, exchange, tag), start  # fmt: skip
         for i in range(first, len(tasks)):
             b, nq, ns, _ = tasks[i]
             if i % count == 0:
@@ -1102,8 +1171,8 @@ def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
             sess._progress(call, fingerprint, fold, i + 1, seconds, busy,
                            done_samples, total)  # fmt: skip
             if i + 1 < len(tasks) and sess._late():
-                _stop(sess, call, fingerprint, fold, i + 1, seconds, busy,
-                      done_samples, total, exchange, tag)  # fmt: skip
+                return _stop(sess, call, fingerprint, fold, i + 1, seconds, busy,
+                             done_samples, total, exchange, tag), start  # fmt: skip
             sess._save()
     finally:
         stop.set()
@@ -1114,12 +1183,19 @@ def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
 
 def _stop(sess, call, fingerprint, fold, done, seconds, busy, samples, total,
           exchange, tag):  # fmt: skip
-    """Process 0 at a passed deadline: store the state, tell the others, stop."""
+    """Process 0 at a passed deadline: store the state, tell the others, stop.
+
+    Raises :class:`Stopped`, or in a partial session (``Session(partial=True)``)
+    whose every block has a chunk merged, returns a :class:`_Partial` for the
+    statistics so far (later calls of the session raise :class:`Stopped`)."""
     sess._progress(call, fingerprint, fold, done, seconds, busy, samples, total)
     sess._save(force=True)
     if exchange is not None:
         exchange.put(f"{tag}/end", {"samples": np.asarray(samples)})
-    raise Stopped(samples, total)
+    sess.stopped = Stopped(samples, total)
+    if sess.partial and all(fold.stacks):
+        return _Partial(done, seconds, float(np.mean(busy)))
+    raise sess.stopped
 
 
 def _payload(parts, occupancy) -> dict[str, np.ndarray]:
@@ -1186,6 +1262,8 @@ def run_replicated(
                 chunk=chunk, lanes=lanes, on_chunk=on_chunk, stream=stream,
             )
         )  # fmt: skip
+    if runs[-1].partial:  # a stopped replicate: no replicate mean to use
+        raise stopped()
     means = np.stack([np.asarray(res.estimate.mean) for res in runs])
     pb_means = np.stack([np.asarray(res.per_bounce.mean) for res in runs])
     return RunResult(

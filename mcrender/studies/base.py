@@ -87,7 +87,8 @@ class Study:
         result = runner.run_experiment(
             cfg, on_samples, independent_streams=self.independent_streams
         )
-        self.analyse(cfg, result)
+        if not result.metadata.get("partial"):  # a time limit: the rows only
+            self.analyse(cfg, result)
         return result
 
     def analyse(self, cfg, result) -> None:
@@ -119,7 +120,8 @@ class Study:
                 cfg.seed,
             )  # fmt: skip
         title = schema.printable(cfg.description or cfg.name)
-        plotted = self.plots(result, folder, title)
+        partial = bool(result.metadata.get("partial"))
+        plotted = [] if partial else self.plots(result, folder, title)
         written = ["config.toml", "results.json", "results.csv"]
         written += [p.name for p in plotted]
         if result.images:
@@ -132,6 +134,9 @@ class Study:
         description = schema.printable(cfg.description)
         lines = [f"{cfg.name}: {description}" if cfg.description else cfg.name]
         lines.append(format_table(result.rows))
+        if result.metadata.get("partial"):  # a time limit: the rows only
+            lines.append(f"\nPARTIAL RESULTS: {result.metadata['partial_note']}")
+            return "\n".join(lines)
         lines += self.notes(result)
         alpha = result.metadata["alpha"]
         lines.append(

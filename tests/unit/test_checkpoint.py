@@ -19,7 +19,7 @@ import pytest
 from test_distributed import ESTIMATOR, PARAMS, RAYS, SCENE, assert_same_bits
 
 from mcrender import cli
-from mcrender.io import checkpoint
+from mcrender.io import checkpoint, results
 from mcrender.stats import harness
 
 IDENT = checkpoint.identity("test", "config", 5, {"samples": 3000})
@@ -137,4 +137,45 @@ def test_time_limit_then_resume_and_the_refusals(tmp_path):
     done = _jobs.mcrender(*argv, "--resume")
     assert done.returncode == 0, done.stderr
     assert _jobs.rows(out / "results.csv") == _jobs.baseline()
+    assert not saved.exists()
+
+
+def test_time_limit_writes_partial_results_then_resume_replaces_them(
+    tmp_path, monkeypatch, capsys
+):
+    """Two rows of 2 chunks each, stopped after the first chunk of the second row
+    (the clock is read at the start of a call and after each chunk but its last):
+    the first row is complete, the second holds half its samples, the metadata says
+    partial; ``--resume`` then writes the results of a run never stopped."""
+    text = _jobs.CONFIG.replace("q = [0.3]", "q = [0.3, 0.6]")
+    conf = tmp_path / "two.toml"
+    conf.write_text(text)
+    whole = _jobs.mcrender("run", conf, "--out", tmp_path / "whole", "-q")
+    assert whole.returncode == 0, whole.stderr
+    out = tmp_path / "out"
+    checks = iter(range(100))
+    monkeypatch.setattr(harness.Session, "_late", lambda self: next(checks) >= 3)
+    status = cli.main(["run", str(conf), "--out", str(out), "-q",
+                       "--time-limit", "1000"])  # fmt: skip
+    monkeypatch.undo()
+    captured = capsys.readouterr()
+    assert status == cli.EXIT_INCOMPLETE, captured.err
+    assert "--resume" in captured.err and "partial" in captured.err
+    assert "PARTIAL" in captured.out
+    rows = _jobs.rows(out / "results.csv")
+    assert [int(r["n"]) for r in rows] == [300000, 150000]
+    assert rows[0] == _jobs.rows(tmp_path / "whole" / "results.csv")[0]
+    assert rows[1]["verdict"].startswith("PARTIAL (150000 of 300000 samples")
+    meta = results.read_json(out / "results.json")["metadata"]
+    assert meta["partial"] is True and meta["rows_total"] == 2
+    assert [r["samples_asked"] for r in meta["rows_held"]] == [300000, 300000]
+    assert [r["samples"] for r in meta["rows_held"]] == [300000, 150000]
+    saved = checkpoint.checkpoint_path(out)
+    assert saved.exists()
+    done = _jobs.mcrender("run", conf, "--out", out, "-q", "--resume")
+    assert done.returncode == 0, done.stderr
+    assert _jobs.rows(out / "results.csv") == _jobs.rows(
+        tmp_path / "whole" / "results.csv"
+    )
+    assert "partial" not in results.read_json(out / "results.json")["metadata"]
     assert not saved.exists()
