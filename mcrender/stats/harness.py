@@ -62,7 +62,8 @@ from mcrender.stats import moments as mom
 from mcrender.types import Estimator, Ray
 
 __all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count", "grid",
-           "Session", "session", "stopped", "Stopped", "CheckpointMismatch"]  # fmt: skip
+           "Session", "session", "stopped", "Stopped",
+           "CheckpointMismatch"]  # fmt: skip
 
 #: Rec. 709 luminance weights: the 4th channel of every statistic is Y.
 LUMINANCE = types.LUMINANCE
