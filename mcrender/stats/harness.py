@@ -1038,27 +1038,14 @@ def run(
                             on_chunk, fingerprint, before)  # fmt: skip
     if isinstance(stats, _Partial):  # process 0 at a deadline, Session(partial=True)
         return _partial_result(stats, tasks, fold, n_queries, qb, n, record_depth,
-                               programs.compile_seconds, start)  # fmt: skip
+                               programs.compile_seconds)  # fmt: skip
     if sess.index != 0:  # process 0's merge of every chunk
         result = _result_from(stats, "")
         sess._finish(call, fingerprint, result)
         return result
     end, occupancy = stats
-    blocks = []
-    for b in range(n_blocks):
-        nq = min(qb, n_queries - b * qb)
-        merged = fold.result(b)
-        blocks.append([_head(m, nq) for m in merged[:4]] + [merged[4][:nq]])
-    fields = [_concat([b[i] for b in blocks]) for i in range(4)]
-    per_bounce = fields[1]
-    if record_depth == 1:
-        per_bounce = mom.Moments(*(np.asarray(f)[:, None] for f in fields[0]))
     result = RunResult(
-        estimate=fields[0],
-        per_bounce=per_bounce,
-        rays=fields[2],
-        path_length=fields[3],
-        terminated_by_rr=np.concatenate([b[4] for b in blocks]) / n,
+        **_merged(fold, n_queries, qb, record_depth, np.full(n_blocks, n)),
         n=int(n),
         seconds=before + end - start,
         compile_seconds=programs.compile_seconds,
@@ -1070,6 +1057,24 @@ def run(
     return result
 
 
+def _merged(fold, n_queries, qb, record_depth, samples) -> dict:
+    """The statistics fields of a :class:`RunResult` from each block's merged
+    chunks (``samples``: how many each block's queries hold)."""
+    blocks = []
+    for b in range(len(samples)):
+        nq = min(qb, n_queries - b * qb)
+        merged = fold.result(b)
+        blocks.append([_head(m, nq) for m in merged[:4]]
+                      + [merged[4][:nq] / samples[b]])  # fmt: skip
+    fields = [_concat([b[i] for b in blocks]) for i in range(4)]
+    per_bounce = fields[1]
+    if record_depth == 1:
+        per_bounce = mom.Moments(*(np.asarray(f)[:, None] for f in fields[0]))
+    return {"estimate": fields[0], "per_bounce": per_bounce, "rays": fields[2],
+            "path_length": fields[3],
+            "terminated_by_rr": np.concatenate([b[4] for b in blocks])}  # fmt: skip
+
+
 class _Partial(NamedTuple):
     """What :func:`_execute` returns when a partial session stopped the run."""
 
@@ -1079,28 +1084,14 @@ class _Partial(NamedTuple):
 
 
 def _partial_result(stopped: _Partial, tasks, fold, n_queries, qb, n, record_depth,
-                    compile_seconds, start) -> RunResult:  # fmt: skip
+                    compile_seconds) -> RunResult:  # fmt: skip
     """The statistics of the first ``stopped.done`` chunks of a run (every block has
     one at least): per query the samples it holds; ``n`` the fewest."""
     held = np.zeros(-(-n_queries // qb), np.int64)
     for b, _, ns, _ in tasks[: stopped.done]:
         held[b] += ns
-    blocks = []
-    for b in range(len(held)):
-        nq = min(qb, n_queries - b * qb)
-        merged = fold.result(b)
-        blocks.append([_head(m, nq) for m in merged[:4]]
-                      + [merged[4][:nq] / held[b]])  # fmt: skip
-    fields = [_concat([b[i] for b in blocks]) for i in range(4)]
-    per_bounce = fields[1]
-    if record_depth == 1:
-        per_bounce = mom.Moments(*(np.asarray(f)[:, None] for f in fields[0]))
     return RunResult(
-        estimate=fields[0],
-        per_bounce=per_bounce,
-        rays=fields[2],
-        path_length=fields[3],
-        terminated_by_rr=np.concatenate([b[4] for b in blocks]),
+        **_merged(fold, n_queries, qb, record_depth, held),
         n=int(held.min()),
         seconds=stopped.seconds,
         compile_seconds=compile_seconds,
