@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender import types
+from mcrender.scenes import bvh
 from mcrender.scenes.base import SceneError
 from mcrender.scenes.triangles import LIGHT_SELECTION, TriangleScene
 
@@ -56,6 +57,9 @@ __all__ = [
     "MAX_TRIANGLES",
     "MAX_COORDINATE",
     "MAX_EMISSION",
+    "ACCELERATIONS",
+    "BVH_FROM",
+    "acceleration_table",
 ]
 
 #: Rec. 709 / sRGB-primaries luminance weights of linear RGB.
@@ -196,6 +200,22 @@ def normalize_rows(v: np.ndarray) -> np.ndarray:
     return np.where(n > 0.0, v / np.where(n > 0.0, n, 1.0), 0.0)
 
 
+#: How rays find the primitives they hit: ``"auto"`` (a BVH from :data:`BVH_FROM`
+#: primitives on, else every primitive), ``"bvh"`` or ``"dense"`` (every primitive).
+ACCELERATIONS = ("auto", "bvh", "dense")
+
+#: The fewest primitives for which ``"auto"`` builds a BVH (measured:
+#: benchmarks/README.md, "Sublinear in triangles").
+BVH_FROM = 64
+
+#: BVH boxes are padded by this times the scene scale on every side (above the
+#: barycentric margin and float32 rounding, far below any feature).
+BVH_PAD = 1e-5
+
+#: Primitives per BVH leaf (the slots a traversal step tests).
+BVH_LEAF = 2
+
+
 def build(
     vertices: np.ndarray,
     albedo: np.ndarray,
@@ -204,6 +224,7 @@ def build(
     require_emitter: bool,
     where: str,
     pair_quads: bool = True,
+    accel: str = "auto",
 ) -> TriangleScene:
     """Every table of a TriangleScene from validated, oriented, non-degenerate input.
 
@@ -215,7 +236,10 @@ def build(
         where: names the source in messages.
         pair_quads: test parallelogram pairs as one primitive
             (:func:`intersection_table`).
+        accel: one of :data:`ACCELERATIONS` (:func:`acceleration_table`).
     """
+    if accel not in ACCELERATIONS:
+        raise SceneError(f"{where}: accel must be one of {ACCELERATIONS}, got {accel!r}")
     v0 = vertices[:, 0]
     e1 = vertices[:, 1] - v0
     e2 = vertices[:, 2] - v0
@@ -255,6 +279,9 @@ def build(
 
     scale = max(1.0, float(np.abs(vertices).max()))
     rows, prim_tris, tri_prim = intersection_table(vertices, pair=pair_quads)
+    nodes, leaf_rows, slot_prim, prim_slot = acceleration_table(
+        vertices, rows, prim_tris, accel
+    )
     f32 = jnp.float32
     return TriangleScene(
         v0=jnp.asarray(v0, f32),
@@ -273,7 +300,64 @@ def build(
         rows=jnp.asarray(rows, f32),
         prim_tris=jnp.asarray(prim_tris, jnp.int32),
         tri_prim=jnp.asarray(tri_prim, jnp.int32),
+        nodes=jnp.asarray(nodes, f32),
+        leaf_rows=jnp.asarray(leaf_rows, f32),
+        slot_prim=jnp.asarray(slot_prim, jnp.int32),
+        prim_slot=jnp.asarray(prim_slot, jnp.int32),
     )
+
+
+def acceleration_table(vertices, rows, prim_tris, accel: str = "auto",
+                       leaf_size: int | None = None):  # fmt: skip
+    """The BVH tables of a TriangleScene (``nodes``, ``leaf_rows``, ``slot_prim``,
+    ``prim_slot``).
+
+    ``"bvh"`` (or ``"auto"`` with at least :data:`BVH_FROM` primitives) builds a
+    SAH BVH (:func:`mcrender.scenes.bvh.build`, leaves of at most ``leaf_size``
+    primitives, boxes padded by :data:`BVH_PAD` times the scene scale and rounded
+    outwards to float32) over the primitives' bounds (the union of their
+    triangles'); otherwise the tables have no rows (every ray tests every primitive).
+    ``leaf_size`` defaults to :data:`BVH_LEAF`.
+
+    Returns:
+        ``nodes`` [N, 7] (lo, hi, link: the skip link, or -1 - skip for a leaf),
+        ``leaf_rows`` [N, 13 L] (each node's L slots: the ``rows`` of its leaf's
+        primitives, zero elsewhere), ``slot_prim`` [N L] (the primitive in each
+        slot, 0 where empty) and ``prim_slot`` [P] (the slot of each primitive).
+    """
+    n_rows, n_prim = rows.shape
+    leaf_size = BVH_LEAF if leaf_size is None else leaf_size
+    if accel == "dense" or (accel == "auto" and n_prim < BVH_FROM):
+        return (np.zeros((0, 8)), np.zeros((0, n_rows * leaf_size)),
+                np.zeros(0, np.int64), np.zeros(0, np.int64))  # fmt: skip
+    v = np.asarray(vertices, np.float64)
+    corners = np.concatenate([v[prim_tris[0]], v[prim_tris[1]]], axis=1)
+    scale = max(1.0, float(np.abs(v).max()))
+    tree = bvh.build(
+        corners.min(axis=1), corners.max(axis=1), leaf_size=leaf_size,
+        pad=BVH_PAD * scale,
+    )  # fmt: skip
+    n_nodes = len(tree.second)
+    if n_nodes >= 1 << 24:  # the links must stay exact float32 integers
+        raise SceneError(f"{n_prim} primitives: too many for the BVH's links")
+    # float32 boxes that still hold the float64 ones
+    lo = np.nextafter(tree.lo.astype(np.float32), -np.inf)
+    hi = np.nextafter(tree.hi.astype(np.float32), np.inf)
+    nodes = np.empty((len(bvh.ORDERINGS), n_nodes, 8))
+    for k, (axis, sign) in enumerate(bvh.ORDERINGS):
+        node, skip = bvh.thread(tree, axis, sign)
+        link = np.where(tree.count[node] > 0, -1 - skip, skip)
+        nodes[k] = np.concatenate([lo[node], hi[node], link[:, None], node[:, None]], 1)
+    # primitive k of the leaf order sits in slot node * L + (k - first)
+    node_of = np.repeat(np.arange(n_nodes), tree.count)
+    slot = node_of * leaf_size + np.arange(n_prim) - np.repeat(tree.first, tree.count)
+    slot_prim = np.zeros(n_nodes * leaf_size, np.int64)
+    slot_prim[slot] = tree.order
+    prim_slot = np.empty(n_prim, np.int64)
+    prim_slot[tree.order] = slot
+    leaf_rows = np.zeros((n_nodes * leaf_size, n_rows))
+    leaf_rows[slot] = rows[:, tree.order].T
+    return nodes.reshape(-1, 8), leaf_rows.reshape(n_nodes, -1), slot_prim, prim_slot
 
 
 #: Two triangles sharing an edge form a parallelogram when their opposite corners r, s
@@ -388,6 +472,7 @@ def from_arrays(
     *,
     require_emitter: bool = False,
     pair_quads: bool = True,
+    accel: str = "auto",
 ) -> TriangleScene:
     """A :class:`TriangleScene` from world-space triangles and their materials.
 
@@ -407,6 +492,7 @@ def from_arrays(
             entry with zero probability is stored).
         pair_quads: test pairs of triangles that form a parallelogram as one
             primitive (:func:`intersection_table`); False: every triangle alone.
+        accel: ``"auto"``, ``"bvh"`` or ``"dense"`` (:func:`acceleration_table`).
 
     Returns:
         The scene; float32 arrays, ``emitters`` int32.
@@ -452,5 +538,6 @@ def from_arrays(
         require_emitter=require_emitter,
         where=where,
         pair_quads=pair_quads,
+        accel=accel,
     )
 

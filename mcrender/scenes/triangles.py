@@ -99,7 +99,7 @@ from mcrender.sampling import warps
 from mcrender.scenes import base
 from mcrender.types import EmitterSample, Hit, Ray
 
-__all__ = ["TriangleScene", "LIGHT_SELECTION", "intersect", "occluded"]
+__all__ = ["TriangleScene", "LIGHT_SELECTION", "intersect", "occluded", "has_bvh"]
 
 #: Light-selection strategies, in the order of the rows of ``light_cdf``.
 LIGHT_SELECTION = ("power", "uniform", "area")
@@ -138,6 +138,14 @@ class TriangleScene(NamedTuple):
     rows: jax.Array  # [13, P] origin, n0, n1, n2 (Havel-Herout rows), shape s
     prim_tris: jax.Array  # int32 [2, P] triangle hit where b1 >= b2 / where b2 > b1
     tri_prim: jax.Array  # int32 [T] primitive of each triangle
+    # the BVH over the primitives (scenes.bvh; N = 0: none, every ray tests every
+    # primitive): per node its padded box and skip link (-1 - skip for a leaf; an
+    # exact float32), and the rows of its L leaf slots (zero where empty or not a
+    # leaf: det = 0, never hit)
+    nodes: jax.Array  # [6 N, 8] lo xyz, hi xyz, link, node (6 threadings)
+    leaf_rows: jax.Array  # [N, 13 L] the slots' rows (13 floats each)
+    slot_prim: jax.Array  # int32 [N L] primitive in each slot (0 where empty)
+    prim_slot: jax.Array  # int32 [P] (N > 0) or [0]: the slot of each primitive
 
 
 def _selection_index(selection: str) -> int:
@@ -234,6 +242,131 @@ def _nearest(scene: TriangleScene, origin, direction, skip):
     return jax.lax.fori_loop(0, blocks, block_nearest, init)
 
 
+# --- BVH traversal ----------------------------------------------------------------
+
+_ROW = 13  # floats of a primitive's row
+_ORDERINGS = 6  # threadings of the BVH, one per (axis, sign) of the ray direction
+
+
+def has_bvh(scene: TriangleScene) -> bool:
+    """Whether ``scene`` carries a BVH (static: from the shapes)."""
+    return scene.nodes.shape[0] > 0
+
+
+def _leaf_slots(scene: TriangleScene) -> int:
+    return scene.leaf_rows.shape[1] // _ROW
+
+
+def _inverse(d):
+    """1 / d per component, zero components made tiny (no 0 * inf in the slabs)."""
+    return tuple(1.0 / jnp.where(jnp.abs(x) > 1e-30, x, 1e-30) for x in d)
+
+
+def _box_hit(row, o, inv, t_far):
+    """Whether the ray (o, 1/d = inv) meets the box of node ``row`` at 0 <= t <= t_far
+    (slab test)."""
+    near, far = jnp.float32(0.0), t_far
+    for k in range(3):
+        t0 = (row[k] - o[k]) * inv[k]
+        t1 = (row[3 + k] - o[k]) * inv[k]
+        near = jnp.maximum(near, jnp.minimum(t0, t1))
+        far = jnp.minimum(far, jnp.maximum(t0, t1))
+    return near <= far
+
+
+def _n_nodes(scene: TriangleScene) -> int:
+    return scene.nodes.shape[0] // _ORDERINGS
+
+
+def _ordering(d):
+    """The threading a ray walks: 2 * (axis it travels most along) + (sign < 0)."""
+    ax, ay, az = (jnp.abs(x) for x in d)
+    axis = jnp.where((ax >= ay) & (ax >= az), 0, jnp.where(ay >= az, 1, 2))
+    along = jnp.where(axis == 0, d[0], jnp.where(axis == 1, d[1], d[2]))
+    return 2 * axis + (along < 0.0)
+
+
+def _visit(scene: TriangleScene, base, pos, o, inv, t_far):
+    """One step of the walk at position ``pos`` of the threading starting at row
+    ``base``: (box hit and a leaf, the node, the leaf's slot rows, the next
+    position).  The next position is the first child where an internal node's box is
+    hit, else the one after its subtree (``link``: the skip link, -1 - skip for a
+    leaf)."""
+    row = jnp.take(scene.nodes, base + pos, axis=0, mode="clip")
+    node = row[7].astype(jnp.int32)
+    slots = jnp.take(scene.leaf_rows, node, axis=0, mode="clip")
+    box_hit = _box_hit(row, o, inv, t_far)
+    link = row[6].astype(jnp.int32)
+    leaf = link < 0
+    skip = jnp.where(leaf, -1 - link, link)
+    nxt = jnp.where(box_hit & ~leaf, pos + 1, skip)
+    rows = [slots[_ROW * j : _ROW * (j + 1)] for j in range(_leaf_slots(scene))]
+    return box_hit & leaf, node, rows, nxt
+
+
+def _bvh_walk(scene: TriangleScene, origin, direction, skip):
+    """(t, slot, steps) of the nearest hit through the BVH (a stackless walk along
+    the skip links; ``skip`` a primitive, -1 none); slot = node * slots + j."""
+    o, d = _xyz(origin), _xyz(direction)
+    inv = _inverse(d)
+    n_nodes = _n_nodes(scene)
+    base = _ordering(d) * n_nodes
+    n_slots = _leaf_slots(scene)
+    skip_slot = jnp.where(skip >= 0, _take(scene.prim_slot, skip), -1)
+
+    def body(state):
+        pos, t_best, slot, steps = state
+        test, node, rows, nxt = _visit(scene, base, pos, o, inv, t_best)
+        for j in range(n_slots):
+            t, hit, _, _ = _test(rows[j], o, d)
+            here = node * n_slots + j
+            closer = test & hit & (here != skip_slot) & (t < t_best)
+            t_best = jnp.where(closer, t, t_best)
+            slot = jnp.where(closer, here, slot)
+        return nxt, t_best, slot, steps + 1
+
+    init = (jnp.int32(0), jnp.float32(jnp.inf), jnp.int32(0), jnp.int32(0))
+    _, t, slot, steps = jax.lax.while_loop(lambda s: s[0] < n_nodes, body, init)
+    return t, slot, steps
+
+
+def _bvh_nearest(scene: TriangleScene, origin, direction, skip):
+    """``_nearest`` through the BVH."""
+    t, slot, _ = _bvh_walk(scene, origin, direction, skip)
+    # the winner again, for which of its triangles was hit (b1 >= b2 or not)
+    n_slots = _leaf_slots(scene)
+    row = jnp.take(scene.leaf_rows.reshape(-1, _ROW), slot, axis=0, mode="clip")
+    _, _, b1, b2 = _test(row, _xyz(origin), _xyz(direction))
+    tri = jnp.take(scene.prim_tris, _take(scene.slot_prim, slot), axis=1, mode="clip")
+    del n_slots
+    return t, jnp.where(b2 > b1, tri[1], tri[0])
+
+
+def _bvh_occluded(scene: TriangleScene, o, w, t_min, t_max, skip_p, skip_q):
+    """Any hit at t_min < t < t_max through the BVH, stopping at the first."""
+    inv = _inverse(w)
+    n_nodes = _n_nodes(scene)
+    base = _ordering(w) * n_nodes
+    n_slots = _leaf_slots(scene)
+    skips = [jnp.where(s >= 0, _take(scene.prim_slot, s), -1) for s in (skip_p, skip_q)]
+
+    def body(state):
+        pos, _ = state
+        test, node, rows, nxt = _visit(scene, base, pos, o, inv, t_max)
+        blocked = jnp.bool_(False)
+        for j in range(n_slots):
+            t, hit, _, _ = _test(rows[j], o, w)
+            here = node * n_slots + j
+            hit = hit & (t > t_min) & (t < t_max)
+            blocked = blocked | (test & hit & (here != skips[0]) & (here != skips[1]))
+        return nxt, blocked
+
+    _, blocked = jax.lax.while_loop(
+        lambda s: (s[0] < n_nodes) & ~s[1], body, (jnp.int32(0), jnp.bool_(False))
+    )
+    return blocked
+
+
 def _prim_of(scene: TriangleScene, triangle):
     """The primitive holding ``triangle`` (-1 stays -1: nothing to skip)."""
     return jnp.where(triangle >= 0, _take(scene.tri_prim, triangle), -1)
@@ -246,7 +379,8 @@ def _take(a, prim):
 def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
     """First triangle hit along ``ray``, ignoring triangle ``skip`` (the origin's;
     with it the parallelogram it belongs to, whose other half is coplanar)."""
-    t_hit, prim = _nearest(scene, ray.origin, ray.direction, _prim_of(scene, skip))
+    nearest = _bvh_nearest if has_bvh(scene) else _nearest
+    t_hit, prim = nearest(scene, ray.origin, ray.direction, _prim_of(scene, skip))
     valid = jnp.isfinite(t_hit)
     n = _take(scene.normal, prim)
     front = _dot3(n, ray.direction) < 0.0
@@ -271,11 +405,15 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     direction = d / jnp.where(dist > 0.0, dist, 1.0)
     eps = scene.eps_offset
     t_max = dist - 2.0 * eps
+    skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
+    if has_bvh(scene):
+        o = _xyz(p)
+        w = _xyz(direction)
+        return _bvh_occluded(scene, o, w, eps, t_max, skip_p, skip_q)
     n = scene.rows.shape[1]
     unroll = min(2 * _UNROLL, n)
     rows = _rows(scene, unroll)
     o, w = _xyz(p), _xyz(direction)
-    skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
 
     def step(i, blocked):
         t, hit, _, _ = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, w)
