@@ -67,7 +67,9 @@ def triangles(objects: int = 0, level: int = 0, lights: int = 0, seed: int = 0):
     light_e = data.emission[np.any(data.emission > 0, axis=1)][0]
     for k in range(lights):
         i, j = k % side, k // side
-        c = np.array([-0.9 + 1.8 * (i + 0.5) / side, 0.97, -0.9 + 1.8 * (j + 0.5) / side])
+        c = np.array(
+            [-0.9 + 1.8 * (i + 0.5) / side, 0.97, -0.9 + 1.8 * (j + 0.5) / side]
+        )
         h = 0.3 / side
         a, b, cc, d = (c + [-h, 0, -h], c + [h, 0, -h], c + [h, 0, h], c + [-h, 0, h])
         v = np.array([[a, b, cc], [a, cc, d]])  # faces -y (down)

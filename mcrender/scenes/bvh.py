@@ -78,9 +78,7 @@ def _split(lo, hi, centre) -> np.ndarray:
     return order[: split + 1, axis]
 
 
-def build(
-    lo, hi, *, leaf_size: int = LEAF_SIZE, pad: float = 0.0
-) -> HostBVH:
+def build(lo, hi, *, leaf_size: int = LEAF_SIZE, pad: float = 0.0) -> HostBVH:
     """A SAH BVH over boxes ``lo``/``hi`` [P, 3], flattened depth first.
 
     Args:

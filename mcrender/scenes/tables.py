@@ -212,9 +212,6 @@ BVH_FROM = 64
 #: barycentric margin and float32 rounding, far below any feature).
 BVH_PAD = 1e-5
 
-#: Primitives per BVH leaf (the slots a traversal step tests).
-BVH_LEAF = 2
-
 
 def build(
     vertices: np.ndarray,
@@ -239,7 +236,9 @@ def build(
         accel: one of :data:`ACCELERATIONS` (:func:`acceleration_table`).
     """
     if accel not in ACCELERATIONS:
-        raise SceneError(f"{where}: accel must be one of {ACCELERATIONS}, got {accel!r}")
+        raise SceneError(
+            f"{where}: accel must be one of {ACCELERATIONS}, got {accel!r}"
+        )
     v0 = vertices[:, 0]
     e1 = vertices[:, 1] - v0
     e2 = vertices[:, 2] - v0
@@ -279,9 +278,7 @@ def build(
 
     scale = max(1.0, float(np.abs(vertices).max()))
     rows, prim_tris, tri_prim = intersection_table(vertices, pair=pair_quads)
-    nodes, leaf_rows, slot_prim, prim_slot = acceleration_table(
-        vertices, rows, prim_tris, accel
-    )
+    items = acceleration_table(vertices, rows, prim_tris, accel)
     f32 = jnp.float32
     return TriangleScene(
         v0=jnp.asarray(v0, f32),
@@ -300,64 +297,53 @@ def build(
         rows=jnp.asarray(rows, f32),
         prim_tris=jnp.asarray(prim_tris, jnp.int32),
         tri_prim=jnp.asarray(tri_prim, jnp.int32),
-        nodes=jnp.asarray(nodes, f32),
-        leaf_rows=jnp.asarray(leaf_rows, f32),
-        slot_prim=jnp.asarray(slot_prim, jnp.int32),
-        prim_slot=jnp.asarray(prim_slot, jnp.int32),
+        bvh=jnp.asarray(items, f32),
     )
 
 
-def acceleration_table(vertices, rows, prim_tris, accel: str = "auto",
-                       leaf_size: int | None = None):  # fmt: skip
-    """The BVH tables of a TriangleScene (``nodes``, ``leaf_rows``, ``slot_prim``,
-    ``prim_slot``).
+def acceleration_table(vertices, rows, prim_tris, accel: str = "auto") -> np.ndarray:
+    """``TriangleScene.bvh``: the BVH's items in six threadings.
 
     ``"bvh"`` (or ``"auto"`` with at least :data:`BVH_FROM` primitives) builds a
-    SAH BVH (:func:`mcrender.scenes.bvh.build`, leaves of at most ``leaf_size``
-    primitives, boxes padded by :data:`BVH_PAD` times the scene scale and rounded
-    outwards to float32) over the primitives' bounds (the union of their
-    triangles'); otherwise the tables have no rows (every ray tests every primitive).
-    ``leaf_size`` defaults to :data:`BVH_LEAF`.
+    SAH BVH with one primitive per leaf (:func:`mcrender.scenes.bvh.build`, boxes
+    padded by :data:`BVH_PAD` times the scene scale and rounded outwards to float32)
+    over the primitives' bounds (the union of their triangles'), and lists its N
+    items in the six preorders of :func:`mcrender.scenes.bvh.thread` (nearer child
+    first for a ray travelling along +x, -x, +y, -y, +z, -z).  An item is 16 floats:
+    an internal node's box (lo, hi; zeros after) or a leaf's primitive row (the 13 of
+    ``rows``), then its link -- the position after its subtree, or -1 minus it for a
+    primitive -- and the primitive's index (-1 for a node), integers held exactly.
+    Otherwise (``"dense"``, or ``"auto"`` below the threshold) there is no item.
 
     Returns:
-        ``nodes`` [N, 7] (lo, hi, link: the skip link, or -1 - skip for a leaf),
-        ``leaf_rows`` [N, 13 L] (each node's L slots: the ``rows`` of its leaf's
-        primitives, zero elsewhere), ``slot_prim`` [N L] (the primitive in each
-        slot, 0 where empty) and ``prim_slot`` [P] (the slot of each primitive).
+        [6 N, 16] float64 (N = 2P - 1), or [0, 16].
     """
     n_rows, n_prim = rows.shape
-    leaf_size = BVH_LEAF if leaf_size is None else leaf_size
     if accel == "dense" or (accel == "auto" and n_prim < BVH_FROM):
-        return (np.zeros((0, 8)), np.zeros((0, n_rows * leaf_size)),
-                np.zeros(0, np.int64), np.zeros(0, np.int64))  # fmt: skip
+        return np.zeros((0, 16))
     v = np.asarray(vertices, np.float64)
     corners = np.concatenate([v[prim_tris[0]], v[prim_tris[1]]], axis=1)
     scale = max(1.0, float(np.abs(v).max()))
     tree = bvh.build(
-        corners.min(axis=1), corners.max(axis=1), leaf_size=leaf_size,
-        pad=BVH_PAD * scale,
-    )  # fmt: skip
-    n_nodes = len(tree.second)
-    if n_nodes >= 1 << 24:  # the links must stay exact float32 integers
+        corners.min(axis=1), corners.max(axis=1), leaf_size=1, pad=BVH_PAD * scale
+    )
+    n_items = len(tree.second)
+    if n_items >= 1 << 24:  # the links must stay exact float32 integers
         raise SceneError(f"{n_prim} primitives: too many for the BVH's links")
+    is_prim = tree.count > 0
+    prim = np.where(is_prim, tree.order[tree.first], -1)
+    data = np.zeros((n_items, n_rows))
     # float32 boxes that still hold the float64 ones
-    lo = np.nextafter(tree.lo.astype(np.float32), -np.inf)
-    hi = np.nextafter(tree.hi.astype(np.float32), np.inf)
-    nodes = np.empty((len(bvh.ORDERINGS), n_nodes, 8))
+    data[:, :3] = np.nextafter(tree.lo.astype(np.float32), -np.inf)
+    data[:, 3:6] = np.nextafter(tree.hi.astype(np.float32), np.inf)
+    data[is_prim] = rows[:, prim[is_prim]].T
+    items = np.zeros((len(bvh.ORDERINGS), n_items, 16))
     for k, (axis, sign) in enumerate(bvh.ORDERINGS):
         node, skip = bvh.thread(tree, axis, sign)
-        link = np.where(tree.count[node] > 0, -1 - skip, skip)
-        nodes[k] = np.concatenate([lo[node], hi[node], link[:, None], node[:, None]], 1)
-    # primitive k of the leaf order sits in slot node * L + (k - first)
-    node_of = np.repeat(np.arange(n_nodes), tree.count)
-    slot = node_of * leaf_size + np.arange(n_prim) - np.repeat(tree.first, tree.count)
-    slot_prim = np.zeros(n_nodes * leaf_size, np.int64)
-    slot_prim[slot] = tree.order
-    prim_slot = np.empty(n_prim, np.int64)
-    prim_slot[tree.order] = slot
-    leaf_rows = np.zeros((n_nodes * leaf_size, n_rows))
-    leaf_rows[slot] = rows[:, tree.order].T
-    return nodes.reshape(-1, 8), leaf_rows.reshape(n_nodes, -1), slot_prim, prim_slot
+        items[k, :, :n_rows] = data[node]
+        items[k, :, n_rows] = np.where(is_prim[node], -1 - skip, skip)
+        items[k, :, n_rows + 1] = prim[node]
+    return items.reshape(-1, 16)
 
 
 #: Two triangles sharing an edge form a parallelogram when their opposite corners r, s
@@ -540,4 +526,3 @@ def from_arrays(
         pair_quads=pair_quads,
         accel=accel,
     )
-

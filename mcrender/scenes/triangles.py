@@ -138,14 +138,10 @@ class TriangleScene(NamedTuple):
     rows: jax.Array  # [13, P] origin, n0, n1, n2 (Havel-Herout rows), shape s
     prim_tris: jax.Array  # int32 [2, P] triangle hit where b1 >= b2 / where b2 > b1
     tri_prim: jax.Array  # int32 [T] primitive of each triangle
-    # the BVH over the primitives (scenes.bvh; N = 0: none, every ray tests every
-    # primitive): per node its padded box and skip link (-1 - skip for a leaf; an
-    # exact float32), and the rows of its L leaf slots (zero where empty or not a
-    # leaf: det = 0, never hit)
-    nodes: jax.Array  # [6 N, 8] lo xyz, hi xyz, link, node (6 threadings)
-    leaf_rows: jax.Array  # [N, 13 L] the slots' rows (13 floats each)
-    slot_prim: jax.Array  # int32 [N L] primitive in each slot (0 where empty)
-    prim_slot: jax.Array  # int32 [P] (N > 0) or [0]: the slot of each primitive
+    # the BVH over the primitives (tables.acceleration_table; N = 0: none, every
+    # ray tests every primitive): six threadings of N items, each an internal
+    # node (its padded box) or a primitive (its row), with its skip link
+    bvh: jax.Array  # [6 N, 16] box (6) or row (13), link, primitive, 0
 
 
 def _selection_index(selection: str) -> int:
@@ -244,17 +240,13 @@ def _nearest(scene: TriangleScene, origin, direction, skip):
 
 # --- BVH traversal ----------------------------------------------------------------
 
-_ROW = 13  # floats of a primitive's row
 _ORDERINGS = 6  # threadings of the BVH, one per (axis, sign) of the ray direction
+_LINK, _PRIM = 13, 14  # columns of an item's link and primitive
 
 
 def has_bvh(scene: TriangleScene) -> bool:
     """Whether ``scene`` carries a BVH (static: from the shapes)."""
-    return scene.nodes.shape[0] > 0
-
-
-def _leaf_slots(scene: TriangleScene) -> int:
-    return scene.leaf_rows.shape[1] // _ROW
+    return scene.bvh.shape[0] > 0
 
 
 def _inverse(d):
@@ -263,8 +255,8 @@ def _inverse(d):
 
 
 def _box_hit(row, o, inv, t_far):
-    """Whether the ray (o, 1/d = inv) meets the box of node ``row`` at 0 <= t <= t_far
-    (slab test)."""
+    """Whether the ray (o, 1/d = inv) meets the box row[0:3]-row[3:6] at
+    0 <= t <= t_far (slab test)."""
     near, far = jnp.float32(0.0), t_far
     for k in range(3):
         t0 = (row[k] - o[k]) * inv[k]
@@ -272,10 +264,6 @@ def _box_hit(row, o, inv, t_far):
         near = jnp.maximum(near, jnp.minimum(t0, t1))
         far = jnp.minimum(far, jnp.maximum(t0, t1))
     return near <= far
-
-
-def _n_nodes(scene: TriangleScene) -> int:
-    return scene.nodes.shape[0] // _ORDERINGS
 
 
 def _ordering(d):
@@ -286,84 +274,74 @@ def _ordering(d):
     return 2 * axis + (along < 0.0)
 
 
-def _visit(scene: TriangleScene, base, pos, o, inv, t_far):
-    """One step of the walk at position ``pos`` of the threading starting at row
-    ``base``: (box hit and a leaf, the node, the leaf's slot rows, the next
-    position).  The next position is the first child where an internal node's box is
-    hit, else the one after its subtree (``link``: the skip link, -1 - skip for a
-    leaf)."""
-    row = jnp.take(scene.nodes, base + pos, axis=0, mode="clip")
-    node = row[7].astype(jnp.int32)
-    slots = jnp.take(scene.leaf_rows, node, axis=0, mode="clip")
-    box_hit = _box_hit(row, o, inv, t_far)
-    link = row[6].astype(jnp.int32)
-    leaf = link < 0
-    skip = jnp.where(leaf, -1 - link, link)
-    nxt = jnp.where(box_hit & ~leaf, pos + 1, skip)
-    rows = [slots[_ROW * j : _ROW * (j + 1)] for j in range(_leaf_slots(scene))]
-    return box_hit & leaf, node, rows, nxt
-
-
-def _bvh_walk(scene: TriangleScene, origin, direction, skip):
-    """(t, slot, steps) of the nearest hit through the BVH (a stackless walk along
-    the skip links; ``skip`` a primitive, -1 none); slot = node * slots + j."""
-    o, d = _xyz(origin), _xyz(direction)
+def _walk(scene: TriangleScene, o, d, t_far, step, carry, more=None):
+    """The stackless walk of the threading of direction ``d``: at each position,
+    one item (an internal node's box, or a primitive).  ``step(row, is_prim, carry)
+    -> carry`` scores the item (``row``: its 16 floats; only a primitive item can be
+    hit); the walk goes to the next position (the first child) where
+    an internal node's box is hit at t <= ``t_far(carry)``, else to the skip link
+    (the position after the item's subtree); it ends past the last position, or
+    where ``more(carry)`` is false.  Returns the last carry and the number of steps.
+    """
     inv = _inverse(d)
-    n_nodes = _n_nodes(scene)
-    base = _ordering(d) * n_nodes
-    n_slots = _leaf_slots(scene)
-    skip_slot = jnp.where(skip >= 0, _take(scene.prim_slot, skip), -1)
+    n = scene.bvh.shape[0] // _ORDERINGS
+    base = _ordering(d) * n
 
     def body(state):
-        pos, t_best, slot, steps = state
-        test, node, rows, nxt = _visit(scene, base, pos, o, inv, t_best)
-        for j in range(n_slots):
-            t, hit, _, _ = _test(rows[j], o, d)
-            here = node * n_slots + j
-            closer = test & hit & (here != skip_slot) & (t < t_best)
-            t_best = jnp.where(closer, t, t_best)
-            slot = jnp.where(closer, here, slot)
-        return nxt, t_best, slot, steps + 1
+        pos, carry, steps = state
+        row = jnp.take(scene.bvh, base + pos, axis=0, mode="clip")
+        link = row[_LINK].astype(jnp.int32)
+        is_prim = link < 0
+        box_hit = _box_hit(row, o, inv, t_far(carry))
+        nxt = jnp.where(
+            box_hit & ~is_prim, pos + 1, jnp.where(is_prim, -1 - link, link)
+        )
+        return nxt, step(row, is_prim, carry), steps + 1
 
-    init = (jnp.int32(0), jnp.float32(jnp.inf), jnp.int32(0), jnp.int32(0))
-    _, t, slot, steps = jax.lax.while_loop(lambda s: s[0] < n_nodes, body, init)
-    return t, slot, steps
+    def cond(state):
+        going = state[0] < n
+        return going if more is None else going & more(state[1])
+
+    _, carry, steps = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), carry, jnp.int32(0))
+    )
+    return carry, steps
 
 
-def _bvh_nearest(scene: TriangleScene, origin, direction, skip):
-    """``_nearest`` through the BVH."""
-    t, slot, _ = _bvh_walk(scene, origin, direction, skip)
+def _bvh_nearest(scene: TriangleScene, origin, direction, skip, with_steps=False):
+    """``_nearest`` through the BVH (``with_steps``: also the walk's step count)."""
+    o, d = _xyz(origin), _xyz(direction)
+
+    def step(row, is_prim, carry):
+        t_best, prim = carry
+        t, hit, _, _ = _test(row, o, d)
+        here = row[_PRIM].astype(jnp.int32)
+        # one value per item (inf: not hit), read by both updates: carrying which
+        # triangle of a parallelogram was hit as well made XLA test every item
+        # once more per output
+        t_hit = jnp.where(is_prim & hit & (here != skip), t, jnp.inf)
+        return jnp.minimum(t_hit, t_best), jnp.where(t_hit < t_best, here, prim)
+
+    init = (jnp.float32(jnp.inf), jnp.int32(0))
+    (t, prim), steps = _walk(scene, o, d, lambda c: c[0], step, init)
     # the winner again, for which of its triangles was hit (b1 >= b2 or not)
-    n_slots = _leaf_slots(scene)
-    row = jnp.take(scene.leaf_rows.reshape(-1, _ROW), slot, axis=0, mode="clip")
-    _, _, b1, b2 = _test(row, _xyz(origin), _xyz(direction))
-    tri = jnp.take(scene.prim_tris, _take(scene.slot_prim, slot), axis=1, mode="clip")
-    del n_slots
-    return t, jnp.where(b2 > b1, tri[1], tri[0])
+    _, _, b1, b2 = _test(jnp.take(scene.rows, prim, axis=1, mode="clip"), o, d)
+    tri = jnp.take(scene.prim_tris, prim, axis=1, mode="clip")
+    tri = jnp.where(b2 > b1, tri[1], tri[0])
+    return (t, tri, steps) if with_steps else (t, tri)
 
 
 def _bvh_occluded(scene: TriangleScene, o, w, t_min, t_max, skip_p, skip_q):
     """Any hit at t_min < t < t_max through the BVH, stopping at the first."""
-    inv = _inverse(w)
-    n_nodes = _n_nodes(scene)
-    base = _ordering(w) * n_nodes
-    n_slots = _leaf_slots(scene)
-    skips = [jnp.where(s >= 0, _take(scene.prim_slot, s), -1) for s in (skip_p, skip_q)]
 
-    def body(state):
-        pos, _ = state
-        test, node, rows, nxt = _visit(scene, base, pos, o, inv, t_max)
-        blocked = jnp.bool_(False)
-        for j in range(n_slots):
-            t, hit, _, _ = _test(rows[j], o, w)
-            here = node * n_slots + j
-            hit = hit & (t > t_min) & (t < t_max)
-            blocked = blocked | (test & hit & (here != skips[0]) & (here != skips[1]))
-        return nxt, blocked
+    def step(row, is_prim, blocked):
+        t, hit, _, _ = _test(row, o, w)
+        here = row[_PRIM].astype(jnp.int32)
+        hit = hit & (t > t_min) & (t < t_max) & (here != skip_p) & (here != skip_q)
+        return blocked | (is_prim & hit)
 
-    _, blocked = jax.lax.while_loop(
-        lambda s: (s[0] < n_nodes) & ~s[1], body, (jnp.int32(0), jnp.bool_(False))
-    )
+    blocked, _ = _walk(scene, o, w, lambda c: t_max, step, jnp.bool_(False),
+                       more=lambda c: ~c)  # fmt: skip
     return blocked
 
 
