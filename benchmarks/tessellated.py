@@ -27,10 +27,15 @@ __all__ = ["SIZES", "cornell_objects", "triangles"]
 #: name -> keyword arguments of :func:`cornell_objects`
 SIZES = {
     "36": {"objects": 0, "level": 0},
-    "1k": {"objects": 4, "level": 2},  # 1,060 triangles
-    "10k": {"objects": 10, "level": 3},  # 10,276
-    "100k": {"objects": 24, "level": 4},  # 98,340
+    "1k": {"objects": 4, "level": 2},  # 1,060 triangles, 882 primitives
+    "10k": {"objects": 10, "level": 3},  # 10,276; 8,538
+    "100k": {"objects": 24, "level": 4},  # 98,340; 81,666
     "10k-lights": {"objects": 10, "level": 3, "lights": 64},  # 10,404, 65 lights
+    # between, for the dense/BVH threshold (primitives: parallelograms count once)
+    "56": {"objects": 1, "level": 0},  # 38 primitives
+    "88": {"objects": 3, "level": 0},  # 64
+    "164": {"objects": 2, "level": 1},  # 126
+    "356": {"objects": 1, "level": 2},  # 338
 }
 
 _PALETTE = ((0.8, 0.8, 0.8), (0.2, 0.4, 0.8), (0.8, 0.6, 0.2), (0.3, 0.7, 0.3))

@@ -18,10 +18,8 @@ returns a binned-SAH BVH flattened in depth-first order, the layout that
 
 Splits: at each node the primitives are sorted by centroid along each axis and the
 split of least surface area heuristic cost ``A(left) N(left) + A(right) N(right)``
-among all n - 1 positions of the three orders is taken (a full sweep); a node of at most ``leaf_size``
-primitives is a leaf (the traversal tests ``leaf_size`` slots per step whatever the
-count, so a smaller leaf saves nothing); where all centroids coincide the node is
-split between two of them like any other.
+among all n - 1 positions of the three orders is taken (a full sweep, where binning
+would approximate it); a node of at most ``leaf_size`` primitives is a leaf.
 
 References:
     I. Wald. On fast Construction of SAH-based Bounding Volume Hierarchies. IEEE

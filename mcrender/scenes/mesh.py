@@ -188,6 +188,7 @@ def load(
     face_normals: str = "file",
     require_emitter: bool = False,
     camera=None,
+    accel: str = "auto",
 ) -> LoadedScene:
     """Read a triangle scene: a built-in name, a scene directory or a mesh file.
 
@@ -206,6 +207,9 @@ def load(
         require_emitter: raise when nothing emits.
         camera: a ``camera.json`` path (or a :class:`Camera`) that overrides the
             scene's own.
+        accel: ``"auto"`` (a BVH from :data:`~mcrender.scenes.tables.BVH_FROM`
+            primitives on), ``"bvh"`` or ``"dense"`` (every ray tests every
+            primitive); see :func:`~mcrender.scenes.tables.acceleration_table`.
 
     Returns:
         :class:`LoadedScene`.
@@ -233,7 +237,7 @@ def load(
         with resources.as_file(_scenes_root() / path_or_name) as directory:
             result = _load_path(
                 Path(directory), path_or_name, face_normals, require_emitter, notes,
-                camera,
+                camera, accel,
             )  # fmt: skip
     else:
         path = Path(path_or_name).expanduser()
@@ -247,7 +251,7 @@ def load(
                 hint = f" (built-in scenes: {', '.join(builtin_scenes()) or 'none'})"
             raise SceneError(f"{path}: no such file or directory{hint}")
         result = _load_path(
-            path, None, face_normals, require_emitter, notes, camera
+            path, None, face_normals, require_emitter, notes, camera, accel
         )
     for note in notes:
         warnings.warn(note, SceneWarning, stacklevel=2)
@@ -261,6 +265,7 @@ def _load_path(
     require_emitter: bool,
     notes: list[str],
     camera: Camera | None,
+    accel: str = "auto",
 ) -> LoadedScene:
     """:func:`load` of a path that exists (``name``: the built-in's, or None;
     ``camera``: the one given, or None to look for the scene's own)."""
@@ -301,6 +306,7 @@ def _load_path(
         tris.emission[keep],
         require_emitter=require_emitter,
         where=where,
+        accel=accel,
     )
     idx = np.flatnonzero(keep)
     return LoadedScene(
