@@ -274,75 +274,148 @@ def _ordering(d):
     return 2 * axis + (along < 0.0)
 
 
-def _walk(scene: TriangleScene, o, d, t_far, step, carry, more=None):
-    """The stackless walk of the threading of direction ``d``: at each position,
-    one item (an internal node's box, or a primitive).  ``step(row, is_prim, carry)
-    -> carry`` scores the item (``row``: its 16 floats; only a primitive item can be
-    hit); the walk goes to the next position (the first child) where
-    an internal node's box is hit at t <= ``t_far(carry)``, else to the skip link
-    (the position after the item's subtree); it ends past the last position, or
-    where ``more(carry)`` is false.  Returns the last carry and the number of steps.
-    """
-    inv = _inverse(d)
-    n = scene.bvh.shape[0] // _ORDERINGS
-    base = _ordering(d) * n
+#: Widths of the walk's stages, as divisors of the batch: once the lanes still
+#: walking fit in the next stage, they are gathered into it (see ``_walk``).
+_STAGES = (2, 8, 32)
+_MIN_STAGE = 64  # no stage narrower than this
 
-    def body(state):
-        pos, carry, steps = state
-        row = jnp.take(scene.bvh, base + pos, axis=0, mode="clip")
+
+def _walk(scene: TriangleScene, lanes, carry, step, t_far, more=None):
+    """The stackless walk of a batch of rays through the BVH (arrays [B] per lane).
+
+    ``lanes`` holds each ray's ``o``, ``d`` (component tuples) and what ``step``
+    needs; ``carry`` its running result.  At each position of its threading a lane
+    reads one item (an internal node's box, or a primitive): ``step(row, is_prim,
+    lanes, carry) -> carry`` scores it (``row``: its 16 floats as [B] columns; only
+    a primitive item can be hit); the lane goes to the next position (the first
+    child) where an internal node's box is hit at t <= ``t_far(lanes, carry)``,
+    else to the skip link (the position after the item's subtree); it is done past
+    the last position, or where ``more(carry)`` is false.
+
+    All lanes step together, so a loop runs as long as its slowest lane: once the
+    lanes still walking fit in B / 2 (then B / 8, B / 32), they are gathered into a
+    narrower loop, and their results are put back in place at the end.
+    """
+    n = scene.bvh.shape[0] // _ORDERINGS
+    width = jax.tree.leaves(carry)[0].shape[0]
+
+    def body(lanes, state):
+        pos, carry = state
+        row = jnp.take(scene.bvh, lanes["base"] + pos, axis=0, mode="clip")
+        row = [row[:, k] for k in range(_PRIM + 1)]
         link = row[_LINK].astype(jnp.int32)
         is_prim = link < 0
-        box_hit = _box_hit(row, o, inv, t_far(carry))
+        box_hit = _box_hit(row, lanes["o"], lanes["inv"], t_far(lanes, carry))
         nxt = jnp.where(
             box_hit & ~is_prim, pos + 1, jnp.where(is_prim, -1 - link, link)
         )
-        return nxt, step(row, is_prim, carry), steps + 1
+        walking = _walking(state)
+        new = step(row, is_prim & walking, lanes, carry)
+        return jnp.where(walking, nxt, pos), new
 
-    def cond(state):
+    def _walking(state):
         going = state[0] < n
         return going if more is None else going & more(state[1])
 
-    _, carry, steps = jax.lax.while_loop(
-        cond, body, (jnp.int32(0), carry, jnp.int32(0))
-    )
-    return carry, steps
+    lanes = dict(lanes, inv=_inverse(lanes["d"]), base=_ordering(lanes["d"]) * n)
+    state = (jnp.zeros(width, jnp.int32), carry)
+    widths = [width // k for k in _STAGES if width // k >= _MIN_STAGE] + [0]
+    taken = []
+    for narrower in widths:
+        state = jax.lax.while_loop(
+            lambda st, w=narrower: jnp.sum(_walking(st)) > w,
+            lambda st, ln=lanes: body(ln, st),
+            state,
+        )
+        if not narrower:
+            break
+        order = jnp.argsort(~_walking(state), stable=True)[:narrower]
+        taken.append((order, state))
+        lanes, state = jax.tree.map(lambda x, i=order: x[i], (lanes, state))
+    for order, wider in reversed(taken):
+        state = jax.tree.map(lambda w, x, i=order: w.at[i].set(x), wider, state)
+    return state[1]
 
 
-def _bvh_nearest(scene: TriangleScene, origin, direction, skip, with_steps=False):
-    """``_nearest`` through the BVH (``with_steps``: also the walk's step count)."""
-    o, d = _xyz(origin), _xyz(direction)
+def _broadcast(axis_size, batched, args):
+    """``args`` with a leading axis of ``axis_size`` on every leaf."""
+    return jax.tree.map(
+        lambda x, b: x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
+        args, batched,
+    )  # fmt: skip
 
-    def step(row, is_prim, carry):
+
+def _one_ray(batched_fn):
+    """``batched_fn(scene, *rays)`` (each ray argument [B, ...]) as a function of
+    one ray whose ``vmap`` calls ``batched_fn`` on the whole batch: the walk sees
+    all lanes, so that it can gather the ones still walking (``_walk``)."""
+
+    def plain(scene, *ray):
+        out = batched_fn(scene, *(jnp.expand_dims(x, 0) for x in ray))
+        return jax.tree.map(lambda x: x[0], out)
+
+    one = jax.custom_batching.custom_vmap(plain)
+
+    @one.def_vmap
+    def rule(axis_size, in_batched, scene, *ray):
+        scene_batched, *ray_batched = in_batched
+        if any(jax.tree.leaves(scene_batched)):  # a batch of scenes: lane by lane
+            axes = (jax.tree.map(lambda b: 0 if b else None, scene_batched),
+                    *(0 if b else None for b in ray_batched))  # fmt: skip
+            out = jax.vmap(plain, in_axes=axes)(scene, *ray)
+        else:
+            out = batched_fn(scene, *_broadcast(axis_size, tuple(ray_batched), ray))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return one
+
+
+def _bvh_nearest_batch(scene: TriangleScene, origin, direction, skip):
+    o = tuple(origin[:, k] for k in range(3))
+    d = tuple(direction[:, k] for k in range(3))
+
+    def step(row, is_prim, lanes, carry):
         t_best, prim = carry
-        t, hit, _, _ = _test(row, o, d)
+        t, hit, _, _ = _test(row, lanes["o"], lanes["d"])
         here = row[_PRIM].astype(jnp.int32)
-        # one value per item (inf: not hit), read by both updates: carrying which
-        # triangle of a parallelogram was hit as well made XLA test every item
-        # once more per output
-        t_hit = jnp.where(is_prim & hit & (here != skip), t, jnp.inf)
+        t_hit = jnp.where(is_prim & hit & (here != lanes["skip"]), t, jnp.inf)
         return jnp.minimum(t_hit, t_best), jnp.where(t_hit < t_best, here, prim)
 
-    init = (jnp.float32(jnp.inf), jnp.int32(0))
-    (t, prim), steps = _walk(scene, o, d, lambda c: c[0], step, init)
+    width = origin.shape[0]
+    init = (jnp.full(width, jnp.inf, jnp.float32), jnp.zeros(width, jnp.int32))
+    lanes = {"o": o, "d": d, "skip": skip}
+    t, prim = _walk(scene, lanes, init, step, lambda lanes, c: c[0])
     # the winner again, for which of its triangles was hit (b1 >= b2 or not)
     _, _, b1, b2 = _test(jnp.take(scene.rows, prim, axis=1, mode="clip"), o, d)
     tri = jnp.take(scene.prim_tris, prim, axis=1, mode="clip")
-    tri = jnp.where(b2 > b1, tri[1], tri[0])
-    return (t, tri, steps) if with_steps else (t, tri)
+    return t, jnp.where(b2 > b1, tri[1], tri[0])
 
 
-def _bvh_occluded(scene: TriangleScene, o, w, t_min, t_max, skip_p, skip_q):
-    """Any hit at t_min < t < t_max through the BVH, stopping at the first."""
+def _bvh_occluded_batch(scene: TriangleScene, origin, direction, t_max, skip_p, skip_q):
+    o = tuple(origin[:, k] for k in range(3))
+    w = tuple(direction[:, k] for k in range(3))
+    t_min = scene.eps_offset
 
-    def step(row, is_prim, blocked):
-        t, hit, _, _ = _test(row, o, w)
+    def step(row, is_prim, lanes, blocked):
+        t, hit, _, _ = _test(row, lanes["o"], lanes["d"])
         here = row[_PRIM].astype(jnp.int32)
-        hit = hit & (t > t_min) & (t < t_max) & (here != skip_p) & (here != skip_q)
+        hit = hit & (t > t_min) & (t < lanes["t_max"])
+        hit = hit & (here != lanes["skip_p"]) & (here != lanes["skip_q"])
         return blocked | (is_prim & hit)
 
-    blocked, _ = _walk(scene, o, w, lambda c: t_max, step, jnp.bool_(False),
-                       more=lambda c: ~c)  # fmt: skip
-    return blocked
+    lanes = {"o": o, "d": w, "t_max": t_max, "skip_p": skip_p, "skip_q": skip_q}
+    init = jnp.zeros(origin.shape[0], bool)
+    return _walk(scene, lanes, init, step, lambda lanes, c: lanes["t_max"],
+                 more=lambda c: ~c)  # fmt: skip
+
+
+_bvh_nearest_ray = _one_ray(_bvh_nearest_batch)
+_bvh_occluded_ray = _one_ray(_bvh_occluded_batch)
+
+
+def _bvh_nearest(scene: TriangleScene, origin, direction, skip):
+    """``_nearest`` through the BVH."""
+    return _bvh_nearest_ray(scene, origin, direction, jnp.asarray(skip, jnp.int32))
 
 
 def _prim_of(scene: TriangleScene, triangle):
@@ -385,9 +458,7 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     t_max = dist - 2.0 * eps
     skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
     if has_bvh(scene):
-        o = _xyz(p)
-        w = _xyz(direction)
-        return _bvh_occluded(scene, o, w, eps, t_max, skip_p, skip_q)
+        return _bvh_occluded_ray(scene, p, direction, t_max, skip_p, skip_q)
     n = scene.rows.shape[1]
     unroll = min(2 * _UNROLL, n)
     rows = _rows(scene, unroll)

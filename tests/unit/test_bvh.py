@@ -203,3 +203,32 @@ def test_no_leak_through_shared_edges_with_the_bvh():
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
     hits = jax.jit(jax.vmap(lambda dd: triangles.intersect(scene, Ray(origin, dd))))(d)
     assert bool(jnp.all(hits.valid))
+
+
+def test_one_ray_and_nested_vmap():
+    """The walk sees the whole batch through custom_vmap: a single ray, a batch of
+    batches and a batch of scenes give the dense hits too."""
+    dense, fast = _pair("tessellated")
+    o, d, q = _rays(256, seed=9)
+    one = triangles.intersect(fast, Ray(jnp.asarray(o[0]), jnp.asarray(d[0])))
+    ref = triangles.intersect(dense, Ray(jnp.asarray(o[0]), jnp.asarray(d[0])))
+    assert bool(one.valid) == bool(ref.valid) and int(one.prim) == int(ref.prim)
+
+    def cast(scene):
+        f = jax.vmap(jax.vmap(lambda a, b: triangles.intersect(scene, Ray(a, b)).t))
+        g = jax.vmap(jax.vmap(lambda a, b: triangles.occluded(scene, a, b)))
+        shape = (16, 16, 3)
+        return f(o.reshape(shape), d.reshape(shape)), g(
+            o.reshape(shape), q.reshape(shape)
+        )
+
+    (t_d, b_d), (t_f, b_f) = cast(dense), cast(fast)
+    np.testing.assert_allclose(np.asarray(t_f), np.asarray(t_d), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(b_f), np.asarray(b_d))
+    both = jax.tree.map(lambda x: jnp.stack([x, x]), fast)  # a batch of scenes
+    t2 = jax.vmap(lambda s, a, b: triangles.intersect(s, Ray(a, b)).t)(
+        both, o[:2], d[:2]
+    )
+    np.testing.assert_allclose(
+        np.asarray(t2), np.asarray(t_d).reshape(-1)[:2], rtol=1e-6
+    )
