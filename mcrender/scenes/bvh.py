@@ -2,19 +2,17 @@
 
 Host side only: numpy, no tracing.  :func:`build` takes the axis-aligned bounds of
 the primitives (triangles and parallelograms of ``tables.intersection_table``) and
-returns a binned-SAH BVH flattened in depth-first order, the layout that
-``triangles`` traverses without a stack:
+returns a SAH BVH with its nodes numbered in preorder (the first child of an internal
+node is the next node; ``second`` is the other, ``size`` the nodes of each subtree);
+:func:`thread` lists the nodes in the preorder where the child nearer to a ray
+travelling along an axis (by its box centre) comes first, with the skip links of a
+stackless walk: the position after each node's subtree, where the walk goes when the
+node's box is missed or a leaf is done.  ``tables.acceleration_table`` turns the six
+threadings (+x, -x, +y, -y, +z, -z) into the items that ``triangles`` walks.
 
-* the nodes are listed in preorder, so the first child of an internal node is the
-  next node; ``skip`` is the node after the node's whole subtree (the next node to
-  visit when its box is missed, or when a leaf is done); the last nodes skip to ``N``,
-  the end of the traversal;
-* a leaf holds 1 to ``leaf_size`` primitives, contiguous in the primitive order
-  ``order`` (the table is permuted by it), from ``first``; an internal node has
-  ``count = 0``;
-* boxes are padded by ``pad`` on every side, so a ray that hits a primitive (the
-  barycentric tests are inclusive with a margin) passes every box above it, also for
-  flat primitives whose boxes have no thickness.
+Boxes are padded by ``pad`` on every side, so a ray that hits a primitive (the
+barycentric tests are inclusive with a margin) passes every box above it, also for
+flat primitives whose boxes have no thickness.
 
 Splits: at each node the primitives are sorted by centroid along each axis and the
 split of least surface area heuristic cost ``A(left) N(left) + A(right) N(right)``
@@ -23,8 +21,9 @@ would approximate it); a node of at most ``leaf_size`` primitives is a leaf.
 
 References:
     I. Wald. On fast Construction of SAH-based Bounding Volume Hierarchies. IEEE
-    Symposium on Interactive Ray Tracing, 2007 (binned SAH).
+    Symposium on Interactive Ray Tracing, 2007.
     B. Smits. Efficiency Issues for Ray Tracing. JGT 3(2), 1998 (skip pointers).
+    M. Hapala et al. Efficient Stack-less BVH Traversal for Ray Tracing. SCCG 2011.
 """
 
 from __future__ import annotations
@@ -35,8 +34,8 @@ import numpy as np
 
 __all__ = ["HostBVH", "build", "thread", "ORDERINGS", "LEAF_SIZE"]
 
-#: Primitives per leaf (at most), the slots the traversal tests at every step.
-LEAF_SIZE = 4
+#: Primitives per leaf (at most).
+LEAF_SIZE = 1
 
 
 class HostBVH(NamedTuple):
@@ -116,7 +115,7 @@ def build(lo, hi, *, leaf_size: int = LEAF_SIZE, pad: float = 0.0) -> HostBVH:
         first.append(0)
         count.append(0)
         left = np.zeros(n, bool)
-        left[_split(lo[idx], hi[idx], centre[idx])] = True
+        left[_split(lo[idx], hi[idx], centre[idx]) if n > 2 else 0] = True
         stack.append((idx[~left], i))
         stack.append((idx[left], -1))
     second_a = np.array(second, np.int64)
@@ -149,17 +148,18 @@ def thread(tree: HostBVH, axis: int, sign: int) -> tuple[np.ndarray, np.ndarray]
         after its subtree: where the walk goes when the box is missed or a leaf is
         done; N ends it).
     """
+    n = len(tree.second)
     centre = (tree.lo[:, axis] + tree.hi[:, axis]) * sign
-    nodes = np.empty(len(tree.second), np.int64)
-    stack = [0]
-    p = 0
-    while stack:
-        i = stack.pop()
-        nodes[p] = i
-        p += 1
-        j = tree.second[i]
-        if j >= 0:
-            a, b = (i + 1, j) if centre[i + 1] <= centre[j] else (j, i + 1)
-            stack.append(b)
-            stack.append(a)
-    return nodes, np.arange(len(nodes)) + tree.size[nodes]
+    pos = np.zeros(n, np.int64)
+    level = np.zeros(1, np.int64)  # the root at position 0; then level by level
+    while level.size:
+        inner = level[tree.second[level] >= 0]
+        a, b = inner + 1, tree.second[inner]
+        a_first = centre[a] <= centre[b]
+        first, other = np.where(a_first, a, b), np.where(a_first, b, a)
+        pos[first] = pos[inner] + 1
+        pos[other] = pos[inner] + 1 + tree.size[first]
+        level = np.concatenate([first, other])
+    node = np.empty(n, np.int64)
+    node[pos] = np.arange(n)
+    return node, np.arange(n) + tree.size[node]

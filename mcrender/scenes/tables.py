@@ -4,8 +4,9 @@ Host side only: numpy, no tracing.  The loaders (:mod:`mcrender.scenes.loaders`)
 file into a :class:`MeshData` (per-triangle arrays as the file gives them); this module
 checks it (:func:`validate`), orients it (:func:`orient`), finds what to leave out
 (:func:`is_degenerate`) and builds every table the estimators read (:func:`build`):
-e1/e2, unit front normals, areas, the area CDF, the light-selection tables and the
-intersection rows (:func:`intersection_table`).  :func:`from_arrays` does all of it
+e1/e2, unit front normals, areas, the area CDF, the light-selection tables, the
+intersection rows (:func:`intersection_table`) and, for larger scenes, the BVH's
+items (:func:`acceleration_table`).  :func:`from_arrays` does all of it
 for arrays given in code.
 
 Orientation: the front side of a triangle is the one its vertices wind
@@ -67,9 +68,8 @@ LUMINANCE_WEIGHTS = types.LUMINANCE
 
 _DEGENERATE_REL = 1e-7
 
-#: The most triangles a scene may have.  Every ray is tested against every primitive
-#: (no acceleration structure), so far smaller scenes are already slow to render; the
-#: bound keeps a hostile file from exhausting memory or time while it is read.
+#: The most triangles a scene may have: the bound keeps a hostile file from
+#: exhausting memory or time while it is read and its BVH built.
 MAX_TRIANGLES = 1_000_000
 
 #: The largest coordinate magnitude.  The intersection test runs in float32 and

@@ -9,8 +9,12 @@ point is drawn uniformly on it).  Host-side loading (OBJ/MTL, PLY, glTF, trimesh
 in :mod:`mcrender.scenes.mesh` and :mod:`mcrender.scenes.loaders`, the tables are built
 by :mod:`mcrender.scenes.tables`; this module only needs jax.
 
-Intersection tests each ray against every triangle, which suits the small scenes of
-the toolkit (up to a few thousand triangles).
+Intersection tests each ray against every primitive (triangle or parallelogram) in
+small scenes (the dense loop), and walks a bounding volume hierarchy from
+``tables.BVH_FROM`` primitives on (``TriangleScene.bvh``; built on the host by
+:mod:`mcrender.scenes.bvh` and ``tables.acceleration_table``; ``accel="dense"`` or
+``"bvh"`` forces either).  Both run the same primitive test on the same rows, so they
+give the same hits (see "BVH" below and ``tests/unit/test_bvh.py``).
 
 Layout (what runs, and why)
 ---------------------------
@@ -48,6 +52,35 @@ Every function here is written for *one* ray and runs under ``vmap`` (lanes = ra
   The Cornell box (18 primitives) is one block.
 * **Visibility** is the same loop with a boolean OR as the carry.
 
+BVH (larger scenes):
+
+* **Items, threaded.**  A SAH BVH with one primitive per leaf is listed as 2P - 1
+  items of 16 floats (64 bytes): an internal node's padded box, or a leaf's
+  primitive row (the 13 above), then its skip link and primitive index.  The items
+  are in preorder, so a walk needs no stack: from an internal node whose box is hit
+  it goes to the next item (the first child), otherwise -- box missed, primitive
+  tested -- to the skip link (the item after the subtree).  The walk cannot choose
+  the nearer child per ray, so the items are listed six times, once per (axis,
+  sign) of the direction a ray travels most along, with the child nearer to such a
+  ray first (the multiple-threaded BVH of Hapala et al.); the closest hit then
+  shortens ``t_far`` early.  Each step is one 64-byte gather, a slab test and a
+  primitive test; the primitive's t (inf where not hit) is the one value both
+  running results read (carrying which triangle of a parallelogram was hit made
+  XLA test every item again for each output: it is found after the walk).
+* **One walk per batch.**  Under ``vmap`` all lanes step together, so a loop runs
+  as long as its slowest ray; the walks' lengths are skewed (a few rays graze many
+  boxes).  ``intersect`` and ``occluded`` therefore see the whole batch
+  (``jax.custom_batching.custom_vmap``) and, once the rays still walking fit in half
+  the batch (then an eighth, a thirty-second), gather them into a narrower loop and
+  put their results back at the end (as the harness compacts its lanes).
+* **Same hits as the dense loop.**  The boxes are padded by ``1e-5 * scene_scale``
+  and rounded outwards to float32, far above the barycentric margin and the rounding
+  of the slab test, so a primitive the dense loop hits is never culled; a hit must be
+  strictly nearer than the best so far (ties keep the first found, where the dense
+  loop keeps the lower index within a block: only points on two primitives can
+  differ); the skip of the origin's primitive and the visibility interval are the
+  same tests.
+
 Why this layout: each alternative was timed (a micro-benchmark, later
 ``benchmarks/bench_triangles.py``; the figures and their machine are in
 ``benchmarks/README.md``).  The original code ([T, 3] vectors, ``jnp.cross``, sums
@@ -84,6 +117,8 @@ Epsilon policy (written down, tested):
 
 References:
     T. Möller, B. Trumbore. Fast, Minimum Storage Ray/Triangle Intersection. JGT 1997.
+    M. Hapala, T. Davidovič, I. Wald, V. Havran, P. Slusallek. Efficient Stack-less
+    BVH Traversal for Ray Tracing. SCCG 2011 (stackless walks; multiple threading).
     V. Havel, A. Herout. Yet Faster Ray-Triangle Intersection (Using SSE4). IEEE TVCG
     16(3), 2010.
 """
