@@ -15,6 +15,7 @@ and 100k triangles).  Only the generator is shipped, not the meshes.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -36,6 +37,8 @@ SIZES = {
     "88": {"objects": 3, "level": 0},  # 64
     "164": {"objects": 2, "level": 1},  # 126
     "356": {"objects": 1, "level": 2},  # 338
+    "548": {"objects": 2, "level": 2},  # 450
+    "868": {"objects": 3, "level": 2},  # 770
 }
 
 _PALETTE = ((0.8, 0.8, 0.8), (0.2, 0.4, 0.8), (0.8, 0.6, 0.2), (0.3, 0.7, 0.3))
@@ -55,7 +58,7 @@ def _object(k: int, level: int, centre, size: float, rng) -> np.ndarray:
 
 def triangles(objects: int = 0, level: int = 0, lights: int = 0, seed: int = 0):
     """(vertices [T, 3, 3], albedo [T, 3], emission [T, 3]) of the scene."""
-    room = mesh.find_scene_file(mesh._scenes_root() / "cornell-box")
+    room = Path(mesh.load("cornell-box").source)
     data = reader_for(room)(room, [])
     parts = [(tables.orient(data.vertices, data.normals), data.albedo, data.emission)]
     rng = np.random.default_rng(seed)

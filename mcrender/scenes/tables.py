@@ -206,7 +206,7 @@ ACCELERATIONS = ("auto", "bvh", "dense")
 
 #: The fewest primitives for which ``"auto"`` builds a BVH (measured:
 #: benchmarks/README.md, "Sublinear in triangles").
-BVH_FROM = 64
+BVH_FROM = 400
 
 #: BVH boxes are padded by this times the scene scale on every side (above the
 #: barycentric margin and float32 rounding, far below any feature).
