@@ -4,8 +4,9 @@ Host side only: numpy, no tracing.  The loaders (:mod:`mcrender.scenes.loaders`)
 file into a :class:`MeshData` (per-triangle arrays as the file gives them); this module
 checks it (:func:`validate`), orients it (:func:`orient`), finds what to leave out
 (:func:`is_degenerate`) and builds every table the estimators read (:func:`build`):
-e1/e2, unit front normals, areas, the area CDF, the light-selection tables and the
-intersection rows (:func:`intersection_table`).  :func:`from_arrays` does all of it
+e1/e2, unit front normals, areas, the area CDF, the light-selection tables, the
+intersection rows (:func:`intersection_table`) and, for larger scenes, the BVH's
+items (:func:`acceleration_table`).  :func:`from_arrays` does all of it
 for arrays given in code.
 
 Orientation: the front side of a triangle is the one its vertices wind
@@ -36,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcrender import types
+from mcrender.scenes import bvh
 from mcrender.scenes.base import SceneError
 from mcrender.scenes.triangles import LIGHT_SELECTION, TriangleScene
 
@@ -56,6 +58,9 @@ __all__ = [
     "MAX_TRIANGLES",
     "MAX_COORDINATE",
     "MAX_EMISSION",
+    "ACCELERATIONS",
+    "BVH_FROM",
+    "acceleration_table",
 ]
 
 #: Rec. 709 / sRGB-primaries luminance weights of linear RGB.
@@ -63,9 +68,8 @@ LUMINANCE_WEIGHTS = types.LUMINANCE
 
 _DEGENERATE_REL = 1e-7
 
-#: The most triangles a scene may have.  Every ray is tested against every primitive
-#: (no acceleration structure), so far smaller scenes are already slow to render; the
-#: bound keeps a hostile file from exhausting memory or time while it is read.
+#: The most triangles a scene may have: the bound keeps a hostile file from
+#: exhausting memory or time while it is read and its BVH built.
 MAX_TRIANGLES = 1_000_000
 
 #: The largest coordinate magnitude.  The intersection test runs in float32 and
@@ -196,6 +200,19 @@ def normalize_rows(v: np.ndarray) -> np.ndarray:
     return np.where(n > 0.0, v / np.where(n > 0.0, n, 1.0), 0.0)
 
 
+#: How rays find the primitives they hit: ``"auto"`` (a BVH from :data:`BVH_FROM`
+#: primitives on, else every primitive), ``"bvh"`` or ``"dense"`` (every primitive).
+ACCELERATIONS = ("auto", "bvh", "dense")
+
+#: The fewest primitives for which ``"auto"`` builds a BVH (measured:
+#: benchmarks/README.md, "Sublinear in triangles").
+BVH_FROM = 400
+
+#: BVH boxes are padded by this times the scene scale on every side (above the
+#: barycentric margin and float32 rounding, far below any feature).
+BVH_PAD = 1e-5
+
+
 def build(
     vertices: np.ndarray,
     albedo: np.ndarray,
@@ -204,6 +221,7 @@ def build(
     require_emitter: bool,
     where: str,
     pair_quads: bool = True,
+    accel: str = "auto",
 ) -> TriangleScene:
     """Every table of a TriangleScene from validated, oriented, non-degenerate input.
 
@@ -215,7 +233,12 @@ def build(
         where: names the source in messages.
         pair_quads: test parallelogram pairs as one primitive
             (:func:`intersection_table`).
+        accel: one of :data:`ACCELERATIONS` (:func:`acceleration_table`).
     """
+    if accel not in ACCELERATIONS:
+        raise SceneError(
+            f"{where}: accel must be one of {ACCELERATIONS}, got {accel!r}"
+        )
     v0 = vertices[:, 0]
     e1 = vertices[:, 1] - v0
     e2 = vertices[:, 2] - v0
@@ -255,6 +278,7 @@ def build(
 
     scale = max(1.0, float(np.abs(vertices).max()))
     rows, prim_tris, tri_prim = intersection_table(vertices, pair=pair_quads)
+    items = acceleration_table(vertices, rows, prim_tris, accel)
     f32 = jnp.float32
     return TriangleScene(
         v0=jnp.asarray(v0, f32),
@@ -273,7 +297,53 @@ def build(
         rows=jnp.asarray(rows, f32),
         prim_tris=jnp.asarray(prim_tris, jnp.int32),
         tri_prim=jnp.asarray(tri_prim, jnp.int32),
+        bvh=jnp.asarray(items, f32),
     )
+
+
+def acceleration_table(vertices, rows, prim_tris, accel: str = "auto") -> np.ndarray:
+    """``TriangleScene.bvh``: the BVH's items in six threadings.
+
+    ``"bvh"`` (or ``"auto"`` with at least :data:`BVH_FROM` primitives) builds a
+    SAH BVH with one primitive per leaf (:func:`mcrender.scenes.bvh.build`, boxes
+    padded by :data:`BVH_PAD` times the scene scale and rounded outwards to float32)
+    over the primitives' bounds (the union of their triangles'), and lists its N
+    items in the six preorders of :func:`mcrender.scenes.bvh.thread` (nearer child
+    first for a ray travelling along +x, -x, +y, -y, +z, -z).  An item is 16 floats:
+    an internal node's box (lo, hi; zeros after) or a leaf's primitive row (the 13 of
+    ``rows``), then its link -- the position after its subtree, or -1 minus it for a
+    primitive -- and the primitive's index (-1 for a node), integers held exactly.
+    Otherwise (``"dense"``, or ``"auto"`` below the threshold) there is no item.
+
+    Returns:
+        [6 N, 16] float64 (N = 2P - 1), or [0, 16].
+    """
+    n_rows, n_prim = rows.shape
+    if accel == "dense" or (accel == "auto" and n_prim < BVH_FROM):
+        return np.zeros((0, 16))
+    v = np.asarray(vertices, np.float64)
+    corners = np.concatenate([v[prim_tris[0]], v[prim_tris[1]]], axis=1)
+    scale = max(1.0, float(np.abs(v).max()))
+    tree = bvh.build(
+        corners.min(axis=1), corners.max(axis=1), leaf_size=1, pad=BVH_PAD * scale
+    )
+    n_items = len(tree.second)
+    if n_items >= 1 << 24:  # the links must stay exact float32 integers
+        raise SceneError(f"{n_prim} primitives: too many for the BVH's links")
+    is_prim = tree.count > 0
+    prim = np.where(is_prim, tree.order[tree.first], -1)
+    data = np.zeros((n_items, n_rows))
+    # float32 boxes that still hold the float64 ones
+    data[:, :3] = np.nextafter(tree.lo.astype(np.float32), -np.inf)
+    data[:, 3:6] = np.nextafter(tree.hi.astype(np.float32), np.inf)
+    data[is_prim] = rows[:, prim[is_prim]].T
+    items = np.zeros((len(bvh.ORDERINGS), n_items, 16))
+    for k, (axis, sign) in enumerate(bvh.ORDERINGS):
+        node, skip = bvh.thread(tree, axis, sign)
+        items[k, :, :n_rows] = data[node]
+        items[k, :, n_rows] = np.where(is_prim[node], -1 - skip, skip)
+        items[k, :, n_rows + 1] = prim[node]
+    return items.reshape(-1, 16)
 
 
 #: Two triangles sharing an edge form a parallelogram when their opposite corners r, s
@@ -388,6 +458,7 @@ def from_arrays(
     *,
     require_emitter: bool = False,
     pair_quads: bool = True,
+    accel: str = "auto",
 ) -> TriangleScene:
     """A :class:`TriangleScene` from world-space triangles and their materials.
 
@@ -407,6 +478,7 @@ def from_arrays(
             entry with zero probability is stored).
         pair_quads: test pairs of triangles that form a parallelogram as one
             primitive (:func:`intersection_table`); False: every triangle alone.
+        accel: ``"auto"``, ``"bvh"`` or ``"dense"`` (:func:`acceleration_table`).
 
     Returns:
         The scene; float32 arrays, ``emitters`` int32.
@@ -452,5 +524,5 @@ def from_arrays(
         require_emitter=require_emitter,
         where=where,
         pair_quads=pair_quads,
+        accel=accel,
     )
-

@@ -9,8 +9,12 @@ point is drawn uniformly on it).  Host-side loading (OBJ/MTL, PLY, glTF, trimesh
 in :mod:`mcrender.scenes.mesh` and :mod:`mcrender.scenes.loaders`, the tables are built
 by :mod:`mcrender.scenes.tables`; this module only needs jax.
 
-Intersection tests each ray against every triangle, which suits the small scenes of
-the toolkit (up to a few thousand triangles).
+Intersection tests each ray against every primitive (triangle or parallelogram) in
+small scenes (the dense loop), and walks a bounding volume hierarchy from
+``tables.BVH_FROM`` primitives on (``TriangleScene.bvh``; built on the host by
+:mod:`mcrender.scenes.bvh` and ``tables.acceleration_table``; ``accel="dense"`` or
+``"bvh"`` forces either).  Both run the same primitive test on the same rows, so they
+give the same hits (see "BVH" below and ``tests/unit/test_bvh.py``).
 
 Layout (what runs, and why)
 ---------------------------
@@ -48,6 +52,35 @@ Every function here is written for *one* ray and runs under ``vmap`` (lanes = ra
   The Cornell box (18 primitives) is one block.
 * **Visibility** is the same loop with a boolean OR as the carry.
 
+BVH (larger scenes):
+
+* **Items, threaded.**  A SAH BVH with one primitive per leaf is listed as 2P - 1
+  items of 16 floats (64 bytes): an internal node's padded box, or a leaf's
+  primitive row (the 13 above), then its skip link and primitive index.  The items
+  are in preorder, so a walk needs no stack: from an internal node whose box is hit
+  it goes to the next item (the first child), otherwise -- box missed, primitive
+  tested -- to the skip link (the item after the subtree).  The walk cannot choose
+  the nearer child per ray, so the items are listed six times, once per (axis,
+  sign) of the direction a ray travels most along, with the child nearer to such a
+  ray first (the multiple-threaded BVH of Hapala et al.); the closest hit then
+  shortens ``t_far`` early.  Each step is one 64-byte gather, a slab test and a
+  primitive test; the primitive's t (inf where not hit) is the one value both
+  running results read (carrying which triangle of a parallelogram was hit made
+  XLA test every item again for each output: it is found after the walk).
+* **One walk per batch.**  Under ``vmap`` all lanes step together, so a loop runs
+  as long as its slowest ray; the walks' lengths are skewed (a few rays graze many
+  boxes).  ``intersect`` and ``occluded`` therefore see the whole batch
+  (``jax.custom_batching.custom_vmap``) and, once the rays still walking fit in half
+  the batch (then an eighth, a thirty-second), gather them into a narrower loop and
+  put their results back at the end (as the harness compacts its lanes).
+* **Same hits as the dense loop.**  The boxes are padded by ``1e-5 * scene_scale``
+  and rounded outwards to float32, far above the barycentric margin and the rounding
+  of the slab test, so a primitive the dense loop hits is never culled; a hit must be
+  strictly nearer than the best so far (ties keep the first found, where the dense
+  loop keeps the lower index within a block: only points on two primitives can
+  differ); the skip of the origin's primitive and the visibility interval are the
+  same tests.
+
 Why this layout: each alternative was timed (a micro-benchmark, later
 ``benchmarks/bench_triangles.py``; the figures and their machine are in
 ``benchmarks/README.md``).  The original code ([T, 3] vectors, ``jnp.cross``, sums
@@ -84,6 +117,8 @@ Epsilon policy (written down, tested):
 
 References:
     T. Möller, B. Trumbore. Fast, Minimum Storage Ray/Triangle Intersection. JGT 1997.
+    M. Hapala, T. Davidovič, I. Wald, V. Havran, P. Slusallek. Efficient Stack-less
+    BVH Traversal for Ray Tracing. SCCG 2011 (stackless walks; multiple threading).
     V. Havel, A. Herout. Yet Faster Ray-Triangle Intersection (Using SSE4). IEEE TVCG
     16(3), 2010.
 """
@@ -99,7 +134,7 @@ from mcrender.sampling import warps
 from mcrender.scenes import base
 from mcrender.types import EmitterSample, Hit, Ray
 
-__all__ = ["TriangleScene", "LIGHT_SELECTION", "intersect", "occluded"]
+__all__ = ["TriangleScene", "LIGHT_SELECTION", "intersect", "occluded", "has_bvh"]
 
 #: Light-selection strategies, in the order of the rows of ``light_cdf``.
 LIGHT_SELECTION = ("power", "uniform", "area")
@@ -138,6 +173,10 @@ class TriangleScene(NamedTuple):
     rows: jax.Array  # [13, P] origin, n0, n1, n2 (Havel-Herout rows), shape s
     prim_tris: jax.Array  # int32 [2, P] triangle hit where b1 >= b2 / where b2 > b1
     tri_prim: jax.Array  # int32 [T] primitive of each triangle
+    # the BVH over the primitives (tables.acceleration_table; N = 0: none, every
+    # ray tests every primitive): six threadings of N items, each an internal
+    # node (its padded box) or a primitive (its row), with its skip link
+    bvh: jax.Array  # [6 N, 16] box (6) or row (13), link, primitive, 0
 
 
 def _selection_index(selection: str) -> int:
@@ -234,6 +273,186 @@ def _nearest(scene: TriangleScene, origin, direction, skip):
     return jax.lax.fori_loop(0, blocks, block_nearest, init)
 
 
+# --- BVH traversal ----------------------------------------------------------------
+
+_ORDERINGS = 6  # threadings of the BVH, one per (axis, sign) of the ray direction
+_LINK, _PRIM = 13, 14  # columns of an item's link and primitive
+
+
+def has_bvh(scene: TriangleScene) -> bool:
+    """Whether ``scene`` carries a BVH (static: from the shapes)."""
+    return scene.bvh.shape[0] > 0
+
+
+def _inverse(d):
+    """1 / d per component, zero components made tiny (no 0 * inf in the slabs)."""
+    return tuple(1.0 / jnp.where(jnp.abs(x) > 1e-30, x, 1e-30) for x in d)
+
+
+def _box_hit(row, o, inv, t_far):
+    """Whether the ray (o, 1/d = inv) meets the box row[0:3]-row[3:6] at
+    0 <= t <= t_far (slab test)."""
+    near, far = jnp.float32(0.0), t_far
+    for k in range(3):
+        t0 = (row[k] - o[k]) * inv[k]
+        t1 = (row[3 + k] - o[k]) * inv[k]
+        near = jnp.maximum(near, jnp.minimum(t0, t1))
+        far = jnp.minimum(far, jnp.maximum(t0, t1))
+    return near <= far
+
+
+def _ordering(d):
+    """The threading a ray walks: 2 * (axis it travels most along) + (sign < 0)."""
+    ax, ay, az = (jnp.abs(x) for x in d)
+    axis = jnp.where((ax >= ay) & (ax >= az), 0, jnp.where(ay >= az, 1, 2))
+    along = jnp.where(axis == 0, d[0], jnp.where(axis == 1, d[1], d[2]))
+    return 2 * axis + (along < 0.0)
+
+
+#: Widths of the walk's stages, as divisors of the batch: once the lanes still
+#: walking fit in the next stage, they are gathered into it (see ``_walk``).
+_STAGES = (2, 8, 32)
+_MIN_STAGE = 64  # no stage narrower than this
+
+
+def _walk(scene: TriangleScene, lanes, carry, step, t_far, more=None):
+    """The stackless walk of a batch of rays through the BVH (arrays [B] per lane).
+
+    ``lanes`` holds each ray's ``o``, ``d`` (component tuples) and what ``step``
+    needs; ``carry`` its running result.  At each position of its threading a lane
+    reads one item (an internal node's box, or a primitive): ``step(row, is_prim,
+    lanes, carry) -> carry`` scores it (``row``: its 16 floats as [B] columns; only
+    a primitive item can be hit); the lane goes to the next position (the first
+    child) where an internal node's box is hit at t <= ``t_far(lanes, carry)``,
+    else to the skip link (the position after the item's subtree); it is done past
+    the last position, or where ``more(carry)`` is false.
+
+    All lanes step together, so a loop runs as long as its slowest lane: once the
+    lanes still walking fit in B / 2 (then B / 8, B / 32), they are gathered into a
+    narrower loop, and their results are put back in place at the end.
+    """
+    n = scene.bvh.shape[0] // _ORDERINGS
+    width = jax.tree.leaves(carry)[0].shape[0]
+
+    def body(lanes, state):
+        pos, carry = state
+        row = jnp.take(scene.bvh, lanes["base"] + pos, axis=0, mode="clip")
+        row = [row[:, k] for k in range(_PRIM + 1)]
+        link = row[_LINK].astype(jnp.int32)
+        is_prim = link < 0
+        box_hit = _box_hit(row, lanes["o"], lanes["inv"], t_far(lanes, carry))
+        nxt = jnp.where(
+            box_hit & ~is_prim, pos + 1, jnp.where(is_prim, -1 - link, link)
+        )
+        walking = _walking(state)
+        new = step(row, is_prim & walking, lanes, carry)
+        return jnp.where(walking, nxt, pos), new
+
+    def _walking(state):
+        going = state[0] < n
+        return going if more is None else going & more(state[1])
+
+    lanes = dict(lanes, inv=_inverse(lanes["d"]), base=_ordering(lanes["d"]) * n)
+    state = (jnp.zeros(width, jnp.int32), carry)
+    widths = [width // k for k in _STAGES if width // k >= _MIN_STAGE] + [0]
+    taken = []
+    for narrower in widths:
+        state = jax.lax.while_loop(
+            lambda st, w=narrower: jnp.sum(_walking(st)) > w,
+            lambda st, ln=lanes: body(ln, st),
+            state,
+        )
+        if not narrower:
+            break
+        order = jnp.argsort(~_walking(state), stable=True)[:narrower]
+        taken.append((order, state))
+        lanes, state = jax.tree.map(lambda x, i=order: x[i], (lanes, state))
+    for order, wider in reversed(taken):
+        state = jax.tree.map(lambda w, x, i=order: w.at[i].set(x), wider, state)
+    return state[1]
+
+
+def _broadcast(axis_size, batched, args):
+    """``args`` with a leading axis of ``axis_size`` on every leaf."""
+    return jax.tree.map(
+        lambda x, b: x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
+        args, batched,
+    )  # fmt: skip
+
+
+def _one_ray(batched_fn):
+    """``batched_fn(scene, *rays)`` (each ray argument [B, ...]) as a function of
+    one ray whose ``vmap`` calls ``batched_fn`` on the whole batch: the walk sees
+    all lanes, so that it can gather the ones still walking (``_walk``)."""
+
+    def plain(scene, *ray):
+        out = batched_fn(scene, *(jnp.expand_dims(x, 0) for x in ray))
+        return jax.tree.map(lambda x: x[0], out)
+
+    one = jax.custom_batching.custom_vmap(plain)
+
+    @one.def_vmap
+    def rule(axis_size, in_batched, scene, *ray):
+        scene_batched, *ray_batched = in_batched
+        if any(jax.tree.leaves(scene_batched)):  # a batch of scenes: lane by lane
+            axes = (jax.tree.map(lambda b: 0 if b else None, scene_batched),
+                    *(0 if b else None for b in ray_batched))  # fmt: skip
+            out = jax.vmap(plain, in_axes=axes)(scene, *ray)
+        else:
+            out = batched_fn(scene, *_broadcast(axis_size, tuple(ray_batched), ray))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return one
+
+
+def _bvh_nearest_batch(scene: TriangleScene, origin, direction, skip):
+    o = tuple(origin[:, k] for k in range(3))
+    d = tuple(direction[:, k] for k in range(3))
+
+    def step(row, is_prim, lanes, carry):
+        t_best, prim = carry
+        t, hit, _, _ = _test(row, lanes["o"], lanes["d"])
+        here = row[_PRIM].astype(jnp.int32)
+        t_hit = jnp.where(is_prim & hit & (here != lanes["skip"]), t, jnp.inf)
+        return jnp.minimum(t_hit, t_best), jnp.where(t_hit < t_best, here, prim)
+
+    width = origin.shape[0]
+    init = (jnp.full(width, jnp.inf, jnp.float32), jnp.zeros(width, jnp.int32))
+    lanes = {"o": o, "d": d, "skip": skip}
+    t, prim = _walk(scene, lanes, init, step, lambda lanes, c: c[0])
+    # the winner again, for which of its triangles was hit (b1 >= b2 or not)
+    _, _, b1, b2 = _test(jnp.take(scene.rows, prim, axis=1, mode="clip"), o, d)
+    tri = jnp.take(scene.prim_tris, prim, axis=1, mode="clip")
+    return t, jnp.where(b2 > b1, tri[1], tri[0])
+
+
+def _bvh_occluded_batch(scene: TriangleScene, origin, direction, t_max, skip_p, skip_q):
+    o = tuple(origin[:, k] for k in range(3))
+    w = tuple(direction[:, k] for k in range(3))
+    t_min = scene.eps_offset
+
+    def step(row, is_prim, lanes, blocked):
+        t, hit, _, _ = _test(row, lanes["o"], lanes["d"])
+        here = row[_PRIM].astype(jnp.int32)
+        hit = hit & (t > t_min) & (t < lanes["t_max"])
+        hit = hit & (here != lanes["skip_p"]) & (here != lanes["skip_q"])
+        return blocked | (is_prim & hit)
+
+    lanes = {"o": o, "d": w, "t_max": t_max, "skip_p": skip_p, "skip_q": skip_q}
+    init = jnp.zeros(origin.shape[0], bool)
+    return _walk(scene, lanes, init, step, lambda lanes, c: lanes["t_max"],
+                 more=lambda c: ~c)  # fmt: skip
+
+
+_bvh_nearest_ray = _one_ray(_bvh_nearest_batch)
+_bvh_occluded_ray = _one_ray(_bvh_occluded_batch)
+
+
+def _bvh_nearest(scene: TriangleScene, origin, direction, skip):
+    """``_nearest`` through the BVH."""
+    return _bvh_nearest_ray(scene, origin, direction, jnp.asarray(skip, jnp.int32))
+
+
 def _prim_of(scene: TriangleScene, triangle):
     """The primitive holding ``triangle`` (-1 stays -1: nothing to skip)."""
     return jnp.where(triangle >= 0, _take(scene.tri_prim, triangle), -1)
@@ -246,7 +465,8 @@ def _take(a, prim):
 def intersect(scene: TriangleScene, ray: Ray, skip=-1) -> Hit:
     """First triangle hit along ``ray``, ignoring triangle ``skip`` (the origin's;
     with it the parallelogram it belongs to, whose other half is coplanar)."""
-    t_hit, prim = _nearest(scene, ray.origin, ray.direction, _prim_of(scene, skip))
+    nearest = _bvh_nearest if has_bvh(scene) else _nearest
+    t_hit, prim = nearest(scene, ray.origin, ray.direction, _prim_of(scene, skip))
     valid = jnp.isfinite(t_hit)
     n = _take(scene.normal, prim)
     front = _dot3(n, ray.direction) < 0.0
@@ -271,11 +491,13 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     direction = d / jnp.where(dist > 0.0, dist, 1.0)
     eps = scene.eps_offset
     t_max = dist - 2.0 * eps
+    skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
+    if has_bvh(scene):
+        return _bvh_occluded_ray(scene, p, direction, t_max, skip_p, skip_q)
     n = scene.rows.shape[1]
     unroll = min(2 * _UNROLL, n)
     rows = _rows(scene, unroll)
     o, w = _xyz(p), _xyz(direction)
-    skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
 
     def step(i, blocked):
         t, hit, _, _ = _test(jax.lax.dynamic_index_in_dim(rows, i, 1, False), o, w)
