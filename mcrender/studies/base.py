@@ -28,7 +28,7 @@ from mcrender import runner, schema
 from mcrender.io import images, results
 from mcrender.rows import Row, csv_columns
 
-__all__ = ["Study", "NoSettings", "format_table", "write_config"]
+__all__ = ["Study", "NoSettings", "format_table", "text_table", "write_config"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,6 +182,11 @@ def format_table(rows: list[Row]) -> str:
             f"{r.variance:.4g}",
             f"{r.efficiency:.4g}",
         ))  # fmt: skip
+    return text_table(header, lines)
+
+
+def text_table(header, lines) -> str:
+    """Columns of strings, left-aligned to their widest cell, under a ruled header."""
     widths = [
         max(len(h), *(len(line[i]) for line in lines)) for i, h in enumerate(header)
     ]

@@ -59,7 +59,7 @@ from mcrender.io.plots import plt
 from mcrender.render import render
 from mcrender.scenes import SceneError
 from mcrender.stats import harness, tests
-from mcrender.studies.base import Study, write_config
+from mcrender.studies.base import Study, text_table, write_config
 from mcrender.termination import training
 
 __all__ = ["EarsStudy", "EarsSettings", "EarsResult", "COLUMNS", "relative_mse",
@@ -396,13 +396,7 @@ def format_ears_table(rows: list[dict]) -> str:
             _fmt(r["reference_floor"], ".2g"), _fmt(r["rel_mse_gain"], ".3g"),
             _fmt(r["train_seconds"], ".3g"), factor,
         ))  # fmt: skip
-    widths = [
-        max(len(h), *(len(line[i]) for line in lines)) for i, h in enumerate(header)
-    ]
-    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    out = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
-    out += [fmt.format(*line) for line in lines]
-    return "\n".join(out)
+    return text_table(header, lines)
 
 
 def ears_plot(rows: list[dict], stem: str | Path, title: str = "") -> list[Path]:

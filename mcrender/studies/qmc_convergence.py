@@ -51,7 +51,7 @@ from mcrender.rows import csv_columns
 from mcrender.sampling import streams
 from mcrender.schema import ConfigError
 from mcrender.stats import tests
-from mcrender.studies.base import Study
+from mcrender.studies.base import Study, text_table
 
 __all__ = ["QMCConvergence", "Settings", "fit_rate", "point_seed", "LANE_TEAM"]
 
@@ -348,12 +348,7 @@ def rate_table(records: list[dict]) -> str:
         ))  # fmt: skip
     out = []
     if lines:
-        widths = [
-            max(len(h), *(len(x[i]) for x in lines)) for i, h in enumerate(header)
-        ]
-        fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-        out = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
-        out += [fmt.format(*x) for x in lines]
+        out = text_table(header, lines).split("\n")
     if exact:
         out.append("\nexact (zero variance at every N, no rate):")
         for (scene, config, term), samplers in exact.items():

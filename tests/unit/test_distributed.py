@@ -136,20 +136,28 @@ def _worker_pids(marker: str) -> dict[int, int]:
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds workers in /proc")
-def test_a_killed_worker_fails_the_job_at_once(tmp_path):
-    out = tmp_path / "out"
+def _long_job_on_two_workers(tmp_path, out, pipe):
+    """A long ``run --processes 2`` and its workers' pids, once both have started."""
     job = subprocess.Popen(
         _jobs.command("run", _jobs.config(tmp_path), "--samples", 200_000_000,
                       "--out", out, "-q", "--processes", 2),
-        env=_jobs.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=_jobs.env(), stdout=pipe, stderr=pipe, text=True,
     )  # fmt: skip
+    deadline = time.monotonic() + 60
+    pids = {}
+    while len(pids) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+        pids = _worker_pids(str(out))
+    if len(pids) < 2:
+        job.kill()
+    assert len(pids) == 2, "the workers did not start"
+    return job, pids
+
+
+def test_a_killed_worker_fails_the_job_at_once(tmp_path):
+    out = tmp_path / "out"
+    job, pids = _long_job_on_two_workers(tmp_path, out, subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 60
-        pids = {}
-        while len(pids) < 2 and time.monotonic() < deadline:
-            time.sleep(0.2)
-            pids = _worker_pids(str(out))
-        assert len(pids) == 2, "the workers did not start"
         time.sleep(3)  # into the run
         killed = time.monotonic()
         os.kill(pids[1], signal.SIGKILL)
@@ -168,18 +176,8 @@ def test_workers_do_not_outlive_a_killed_launcher(tmp_path):
     """SIGKILL of the ``--processes`` launcher (a test's timeout, a user's kill -9)
     takes its workers with it: none is left waiting for the others forever."""
     out = tmp_path / "out"
-    job = subprocess.Popen(
-        _jobs.command("run", _jobs.config(tmp_path), "--samples", 200_000_000,
-                      "--out", out, "-q", "--processes", 2),
-        env=_jobs.env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+    job, _ = _long_job_on_two_workers(tmp_path, out, subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
-        pids = {}
-        while len(pids) < 2 and time.monotonic() < deadline:
-            time.sleep(0.2)
-            pids = _worker_pids(str(out))
-        assert len(pids) == 2, "the workers did not start"
         job.kill()
         job.wait(timeout=10)
         deadline = time.monotonic() + 15
