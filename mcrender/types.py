@@ -83,6 +83,11 @@ class StepOutput(NamedTuple):
     rays: Array  # int32 [] rays traced by this step (extension + shadow)
     done: Array  # bool [] the walk ended with this step
     terminated_by_rr: Array  # bool [] the walk ended by a roulette decision
+    #: int32 [] vertices this step adds to the sample, for a walk whose steps are not
+    #: one bounce each (a split walk: a step that resumes a waiting continuation adds
+    #: none); the sample's path_length is then their sum minus one, summed over all
+    #: its branches.  None: one per step, and path_length is the last step's depth.
+    vertices: Array | None = None
 
 
 class EstimatorInfo(NamedTuple):

@@ -28,11 +28,15 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
         # that never stops cannot hang a run
         return ~carry[2] & (carry[4] < limits.MAX_DEPTH)
 
+    counted = []  # whether the steps say how many vertices they add (static)
+
     def body(carry):
-        state, per_bounce, _, rays, _, _ = carry
+        state, per_bounce, _, rays, _, _, vertices = carry
         state, out = estimator.step(state, scene, params)
+        counted.append(out.vertices is not None)
         row = jnp.minimum(out.depth, max_depth - 1)
         per_bounce = per_bounce.at[row].add(out.contribution)
+        fresh = 1 if out.vertices is None else out.vertices
         return (
             state,
             per_bounce,
@@ -40,6 +44,7 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
             rays + out.rays,
             out.depth,
             out.terminated_by_rr,
+            vertices + fresh,
         )
 
     carry = (
@@ -49,8 +54,15 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
         jnp.zeros((), jnp.int32),
         jnp.zeros((), jnp.int32),
         jnp.zeros((), bool),
+        jnp.zeros((), jnp.int32),
     )
-    _, per_bounce, _, rays, length, by_rr = jax.lax.while_loop(cond, body, carry)
+    _, per_bounce, _, rays, length, by_rr, vertices = jax.lax.while_loop(
+        cond, body, carry
+    )
+    # bounces: the last step's depth, or (a walk that says how many vertices each
+    # step adds, a split walk) all its branches' vertices but one, as in the harness
+    if counted[0]:
+        length = vertices - 1
     info = EstimatorInfo(
         per_bounce=per_bounce, path_length=length, terminated_by_rr=by_rr, rays=rays
     )

@@ -542,6 +542,8 @@ def _branch_step(options: PathOptions, state: BranchState, scene, params: PathPa
         rays=rays,
         done=~survive & ~pop,
         terminated_by_rr=hit.valid & ~resume & ~survive & (r > 0.0),
+        # a resumed continuation starts from a vertex already counted
+        vertices=(~resume).astype(jnp.int32),
     )
     return BranchState(path_state, pop, stack), output
 

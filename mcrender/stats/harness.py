@@ -286,7 +286,7 @@ def _prologue(
         (
             jnp.zeros((4, lanes), jnp.float32),
             jnp.zeros((k_rows, 4, lanes), jnp.float32) if k_rows > 1 else None,
-            jnp.zeros((lanes,), jnp.int32),
+            jnp.zeros((2, lanes), jnp.int32),  # rays, vertices of the current samples
         ),
         (
             _team_sums((4, n_teams)),
@@ -338,7 +338,7 @@ def _loop(
         def by_team(x):
             return x.reshape(x.shape[:-1] + (team, teams))
 
-        estimate, per_bounce, ray_count = current
+        estimate, per_bounce, cost = current
         state, out = _materialize(step(state, scene, params), it)
         # --- the current samples' running sums -------------------------------------
         c4 = _luminance(out.contribution)
@@ -348,10 +348,11 @@ def _loop(
             row = jnp.minimum(out.depth, k_rows - 1)
             one_hot = row[None, None, :] == rows
             per_bounce = per_bounce + jnp.where(one_hot, c4[None], 0.0)
-        ray_count = ray_count + jnp.where(active, out.rays, 0)
-        estimate, per_bounce, ray_count = _materialize(
-            (estimate, per_bounce, ray_count), it
-        )
+        fresh = 1 if out.vertices is None else out.vertices
+        step_cost = jnp.stack([out.rays, fresh + 0 * out.rays])
+        cost = cost + jnp.where(active[None], step_cost, 0)
+        estimate, per_bounce, cost = _materialize((estimate, per_bounce, cost), it)
+        ray_count, vertex_count = cost[0], cost[1]
         # --- statistics of the samples that finished ------------------------------
         # a walk past MAX_DEPTH bounces ends there (a policy or stream that never
         # stops would hang the run; the bias is zero in float32 for any albedo < 1)
@@ -363,7 +364,10 @@ def _loop(
         if k_rows > 1:
             flat = per_bounce.reshape(k_rows * 4, width)
             pb_s = _fold(pb_s, n_done, by_team(flat), fin)
-        aux = jnp.stack([ray_count.astype(jnp.float32), out.depth.astype(jnp.float32)])
+        # bounces of the sample: the last step's depth, or (a walk that says how many
+        # vertices each step adds, a split walk) all its branches' vertices but one
+        length = out.depth if out.vertices is None else vertex_count - 1
+        aux = jnp.stack([ray_count.astype(jnp.float32), length.astype(jnp.float32)])
         aux_s = _fold(aux_s, n_done, by_team(aux), fin)
         fin_i = fin.astype(jnp.int32)
         rr_i = (fin & by_team(out.terminated_by_rr)).astype(jnp.int32)
@@ -386,7 +390,7 @@ def _loop(
         current = (
             reset(estimate, 0.0),
             reset(per_bounce, 0.0),
-            reset(ray_count, 0),
+            reset(cost, 0),
         )
         busy = busy + active.astype(jnp.int32)
         active = jnp.where(finished, restart, active)

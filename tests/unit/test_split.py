@@ -377,3 +377,28 @@ def test_render_refuses_bad_settings(tmp_path, capsys, extra, words):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert words in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("factor, bound", [(2.0, 3), (1.5, 4)])
+def test_path_length_counts_the_vertices_of_every_branch(factor, bound):
+    """A split walk's path_length is the bounces of all its branches (a branching
+    process: Σ_k r^k up to the bound), as the closed form counts them, in the harness
+    and in the per-sample replay alike; not the depth of its last branch."""
+    scene = analytic.furnace_sphere(albedo=0.8)
+    ray = Ray(jnp.zeros(3), jnp.array([0.0, 0.0, 1.0]))
+    estimator = path.build(path.PathOptions(direction_sampling="cosine"))
+    params = path.PathParams(T.Split(factor, 0, bound))
+    theory = analytic.estimator_moments(scene, np.array([factor] * bound + [0.0]))
+    res = harness.run(estimator, scene, ray, params, 20_000, seed=5, record_depth=2)
+    _, info = harness.samples(estimator, scene, ray, params, 4096, seed=5,
+                              record_depth=2)  # fmt: skip
+    n = np.asarray(info.path_length, np.float64).ravel()
+    for measured, count in ((float(res.path_length.mean[0]), 20_000),
+                            (float(n.mean()), n.size)):  # fmt: skip
+        # bounces are rays - 1 here (no NEE): the same z bound as the rays' check
+        sd = max(float(np.sqrt(res.path_length.m2[0] / res.path_length.count[0])), 1e-9)
+        assert abs(measured - theory.path_length) <= 5 * sd / np.sqrt(count) + 1e-6
+    assert float(res.path_length.mean[0]) > bound  # more than one branch's depth
+    np.testing.assert_allclose(
+        float(res.rays.mean[0]) - 1.0, float(res.path_length.mean[0]), rtol=1e-6
+    )
