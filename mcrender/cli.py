@@ -442,6 +442,14 @@ def _parser() -> argparse.ArgumentParser:
 RENDER_DEFAULTS = {"nee": True, "start_depth": 5}
 
 
+def _plugin_choice(parser, flag: str, registry, default: str, lead: str) -> None:
+    """A flag choosing one plugin of ``registry``, its help listing their summaries."""
+    summaries = "; ".join(f"{name}: {cls.summary}" for name, cls in registry.items())
+    parser.add_argument(
+        flag, default=default, choices=registry.names(), help=f"{lead}; {summaries}"
+    )
+
+
 def _plugin_arguments(parser) -> None:
     """The flags of every registered estimator and termination policy (a setting
     shared by several plugins is one flag; each is checked by the chosen plugin)."""
@@ -451,17 +459,15 @@ def _plugin_arguments(parser) -> None:
         "--estimator", default="path", choices=ESTIMATORS.names(),
         help="estimator plugin (default: path); its settings are the flags below",
     )  # fmt: skip
-    parser.add_argument(
-        "--termination", default="throughput", choices=TERMINATION.names(),
-        help="termination policy plugin (default: throughput: survival "
-        "min(max throughput, max_survival) after --start-depth bounces); "
-        + "; ".join(f"{name}: {cls.summary}" for name, cls in TERMINATION.items()),
+    _plugin_choice(
+        parser, "--termination", TERMINATION, "throughput",
+        "termination policy plugin (default: throughput: survival "
+        "min(max throughput, max_survival) after --start-depth bounces)",
     )  # fmt: skip
-    parser.add_argument(
-        "--sampler", default="independent", choices=SAMPLERS.names(),
-        help="sampler (stream) plugin (default: independent); low-discrepancy ones "
-        "render R = --replicates randomisations of spp / R samples each; "
-        + "; ".join(f"{name}: {cls.summary}" for name, cls in SAMPLERS.items()),
+    _plugin_choice(
+        parser, "--sampler", SAMPLERS, "independent",
+        "sampler (stream) plugin (default: independent); low-discrepancy ones "
+        "render R = --replicates randomisations of spp / R samples each",
     )  # fmt: skip
     seen: set[str] = set()
     for registry in (ESTIMATORS, TERMINATION, SAMPLERS):

@@ -348,8 +348,8 @@ def _loop(
             row = jnp.minimum(out.depth, k_rows - 1)
             one_hot = row[None, None, :] == rows
             per_bounce = per_bounce + jnp.where(one_hot, c4[None], 0.0)
-        fresh = 1 if out.vertices is None else out.vertices
-        step_cost = jnp.stack([out.rays, fresh + 0 * out.rays])
+        fresh = jnp.ones_like(out.rays) if out.vertices is None else out.vertices
+        step_cost = jnp.stack([out.rays, fresh])
         cost = cost + jnp.where(active[None], step_cost, 0)
         estimate, per_bounce, cost = _materialize((estimate, per_bounce, cost), it)
         ray_count, vertex_count = cost[0], cost[1]

@@ -194,8 +194,9 @@ class QMCConvergence(Study):
     def run(self, cfg, on_samples=None):
         points = self.settings.points
         lanes = max(LANE_TEAM, points[0] // LANE_TEAM * LANE_TEAM)
+        configs = self._configs(cfg)
         results = []
-        for i, sub in enumerate(self._configs(cfg)):
+        for i, sub in enumerate(configs):
             last = i == len(points) - 1
             results.append(
                 runner.run_experiment(sub, on_samples, lanes=lanes, tail_check=last)
@@ -207,7 +208,7 @@ class QMCConvergence(Study):
         final.analysis["convergence_settings"] = {
             "points": list(points), "replicates": self._replicates(cfg),
             "lanes": lanes, "terms": list(self.settings.terms),
-            "seeds": [c.seed for c in self._configs(cfg)],
+            "seeds": [c.seed for c in configs],
         }  # fmt: skip
         final.metadata["wall_seconds"] = sum(
             r.metadata["wall_seconds"] for r in results
