@@ -880,7 +880,8 @@ def compilation_cache() -> Path | None:
     ``JAX_COMPILATION_CACHE_DIR`` already set is the user's choice (left alone).
     The cache is keyed by the program, its compile options and the JAX version, so a
     hit is the same executable: results do not change.  A folder that cannot be
-    made leaves the cache off (no error: it is only speed).
+    made leaves the cache off (no error: it is only speed).  Every program is
+    stored, whatever its compile time, so what a run stores does not depend on load.
     """
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return None
@@ -898,7 +899,11 @@ def compilation_cache() -> Path | None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # Every program, however quick to compile: a threshold on the compile time makes
+    # what is stored depend on the machine's load (a program compiled in 0.4 s by one
+    # run and in 0.6 s by the next would be compiled again by both).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder
 
 
