@@ -606,7 +606,7 @@ def _render(args) -> int:
     from tqdm import tqdm
 
     total = cam.width * cam.height * args.spp
-    job = _Job(args, "render", out, "", args.seed)
+    job = _Job(args, "render", out, "", args.seed, partial=True)
     with (
         tqdm(
             total=total,
@@ -647,11 +647,14 @@ def _render(args) -> int:
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     images.write_exr_and_preview(out, image, attributes, exposure=args.exposure)
-    job.done()
     mean = image.rgb.reshape(-1, 3).mean(axis=0)
-    print(
-        f"{loaded.name}: {cam.width}x{cam.height}, {args.spp} spp, {label}, {described}"
+    held = (
+        f"PARTIAL: {int(image.samples.sum())} of {cam.width * cam.height * args.spp} "
+        f"samples, {image.spp} to {int(image.samples.max())} spp of {args.spp}"
+        if image.partial
+        else f"{args.spp} spp"
     )
+    print(f"{loaded.name}: {cam.width}x{cam.height}, {held}, {label}, {described}")
     print(
         f"  {image.seconds:.2f} s (+{image.compile_seconds:.1f} s compile), "
         f"{image.paths_per_second / 1e6:.3f} M paths/s, "
@@ -662,6 +665,11 @@ def _render(args) -> int:
     if image.spp < 2:
         print("  1 sample per pixel: the per-pixel variance is undefined (not written)")
     print(f"wrote {out} and {preview}")
+    if image.partial:  # the checkpoint stays for --resume
+        raise job.incomplete(
+            job.stopped, f"the partial image (a 'samples' channel per pixel) is {out}; "
+        )
+    job.done()
     return 0
 
 
@@ -799,9 +807,11 @@ def _calibrate(args) -> int:
         return 0
     with results.atomic_directory(out_dir, "calibrate") as tmp:
         written = study.write(res, tmp)
-    job.done()
     print(study.report(res))
     print(f"wrote {', '.join(written)} to {out_dir}/")
+    if job.stopped is not None:  # the complete rows: the checkpoint stays
+        raise job.incomplete(job.stopped, f"the complete rows are in {out_dir}/; ")
+    job.done()
     return 0
 
 

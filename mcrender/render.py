@@ -28,9 +28,21 @@ class Image(NamedTuple):
     result: harness.RunResult
     rays_map: np.ndarray  # [H, W] mean rays per sample of each pixel
     stderr_y: np.ndarray  # [H, W] standard error of the pixel luminance
+    #: [H, W] samples each pixel holds (int64): ``spp`` everywhere in a complete
+    #: image; in a partial one (a time limit) nearly equal counts, ``spp`` the fewest
+    samples: np.ndarray | None = None
+    #: the samples per pixel asked for, when the image is partial; 0 if complete
+    asked: int = 0
+
+    @property
+    def partial(self) -> bool:
+        """True for an image stopped at its time limit (fewer samples than asked)."""
+        return self.asked > 0
 
     @property
     def paths_per_second(self) -> float:
+        if self.samples is not None:
+            return float(np.sum(self.samples)) / self.seconds
         return self.rgb.shape[0] * self.rgb.shape[1] * self.spp / self.seconds
 
     @property
@@ -61,6 +73,11 @@ def render(
     replicates, ``spp`` = R × N and each pixel's error bar is the spread of its R
     replicate means; ``variance`` is then N times the variance of a replicate mean
     (the per-sample variance independent samples would need for that error).
+
+    In a partial harness session (a time limit, :class:`harness.Session`) the image
+    may come back partial: each pixel's statistics are those of the samples it holds
+    (``samples``; the grid takes samples of every pixel before more of any, so the
+    counts are nearly equal), ``spp`` the fewest and ``asked`` the ``spp`` asked.
     """
     if replicates and spp % replicates:
         raise ValueError(f"spp = {spp} is not a multiple of replicates = {replicates}")
@@ -77,9 +94,8 @@ def render(
         record_depth=record_depth, chunk=chunk, lanes=lanes, on_chunk=on_chunk,
         stream=stream, replicates=replicates,
     )  # fmt: skip
-    if result.partial:  # stopped at a deadline: no partial images (yet)
-        raise harness.stopped()
     scale = result.points if result.replicates else 1
+    held = np.asarray(result.estimate.count[:, 0], np.float64) * scale
     rgb_m = moments.Moments(*(np.asarray(f)[:, :3] for f in result.estimate))
     shape = (height, width, 3)
     rays = moments.reduce(result.rays, axis=0)
@@ -88,7 +104,7 @@ def render(
         rgb=np.asarray(rgb_m.mean).reshape(shape),
         variance=(np.asarray(moments.variance(rgb_m)) * scale).reshape(shape),
         stderr=np.asarray(moments.stderr(rgb_m)).reshape(shape),
-        spp=int(spp),
+        spp=int(held.min()) if result.partial else int(spp),
         seconds=result.seconds,
         compile_seconds=result.compile_seconds,
         rays_per_sample=float(rays.mean),
@@ -100,4 +116,6 @@ def render(
                 moments.Moments(*(np.asarray(f)[:, 3] for f in result.estimate))
             )
         ).reshape(height, width),
+        samples=np.rint(held).astype(np.int64).reshape(height, width),
+        asked=int(spp) if result.partial else 0,
     )

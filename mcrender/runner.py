@@ -271,9 +271,7 @@ def _run_rows(cfg, ray, alpha_row, rows, per_bounce, images, on_samples,
             if result.partial:  # stopped by the time limit: no further row
                 row.verdict = (f"PARTIAL ({row.n} of {result.asked} samples, "
                                f"time limit): {row.verdict}")  # fmt: skip
-                stop = harness.stopped()
-                stop.asked = result.asked
-                raise stop
+                _stop_at(result.asked)
 
 
 def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
@@ -324,15 +322,16 @@ def _run_images(
         # squared error of a pixel either way
         y_var = np.asarray(image.result.per_sample_variance)[:, Y]
         variance = float(np.mean(y_var))
-        seconds = image.seconds / (spp * cam.width * cam.height)
+        held = image.samples.reshape(-1).astype(np.float64)  # a time limit: fewer
+        seconds = image.seconds / float(held.sum())
         name = f"{len(images):02d}-{_slug(entry.label)}"
         row = Row(
             scene="mesh", albedo=None, area_fraction=None,
             scene_label=scene_cfg.label, entry=entry,
             label=f"{scene_cfg.label} {entry.label}", variant=entry.variant,
-            n=spp,
+            n=image.spp,
             mean=float(np.mean(y_mean)),
-            stderr=float(np.sqrt(np.sum(y_var / spp)) / y_var.size),
+            stderr=float(np.sqrt(np.sum(y_var / held)) / y_var.size),
             variance=variance,
             rays_per_sample=image.rays_per_sample,
             path_length=image.path_length,
@@ -361,6 +360,20 @@ def _run_images(
             variant=entry.variant,
             scene_label=scene_cfg.label + " (whole image)",
         ))  # fmt: skip
+        if image.partial:  # stopped by the time limit: written as it is, no more
+            row.verdict = (
+                f"PARTIAL ({int(held.sum())} of {spp * held.size} "
+                f"samples, {image.spp}+ spp, time limit): {row.verdict}"
+            )
+            _stop_at(image.asked)
+
+
+def _stop_at(asked: int):
+    """Raise the session's :class:`harness.Stopped` after a partial last row of
+    ``asked`` samples (a query's, or a pixel's)."""
+    stop = harness.stopped()
+    stop.asked = asked
+    raise stop
 
 
 def _slug(text: str) -> str:

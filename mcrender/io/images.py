@@ -18,8 +18,14 @@ import numpy as np
 
 from mcrender.io.exr import atomic_file
 
-__all__ = ["preview_srgb8", "srgb_encode", "write_png_preview", "write_exr_and_preview",
-           "write_render", "UNDEFINED_VARIANCE"]
+__all__ = [
+    "preview_srgb8",
+    "srgb_encode",
+    "write_png_preview",
+    "write_exr_and_preview",
+    "write_render",
+    "UNDEFINED_VARIANCE",
+]
 
 # IEC 61966-2-1 sRGB opto-electronic transfer function.
 _SRGB_THRESHOLD = 0.0031308
@@ -129,6 +135,10 @@ def write_exr_and_preview(path, image, attributes: dict, exposure=0.0) -> None:
     written, the variance and stderr channels are left out and the attribute
     ``variance`` says why, so a reader sees "no error bars", never a NaN or a
     made-up 0.
+
+    A partial image (stopped at a time limit) also has a ``samples`` channel, the
+    samples each pixel holds (uint32), and the attributes ``partial`` (true),
+    ``spp`` (the fewest any pixel holds), ``spp_asked`` and ``samples_held``.
     """
     from pathlib import Path
 
@@ -136,6 +146,11 @@ def write_exr_and_preview(path, image, attributes: dict, exposure=0.0) -> None:
 
     path = Path(path)
     extra = {"rays_per_sample": image.rays_map.astype(np.float32)}
+    if getattr(image, "partial", False):  # a time limit: what each pixel holds
+        extra["samples"] = np.minimum(image.samples, 2**32 - 1).astype(np.uint32)
+        attributes = {**attributes, "spp": int(image.spp), "partial": True,
+                      "spp_asked": int(image.asked),
+                      "samples_held": int(np.sum(image.samples))}  # fmt: skip
     statistics = {}
     if image.spp >= 2:
         statistics = {"variance": image.variance, "stderr": image.stderr}

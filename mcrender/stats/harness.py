@@ -1240,6 +1240,10 @@ def run_replicated(
     ``path_length`` are per-sample costs over all R × N samples; ``n`` is R × N,
     ``replicates`` R and ``points`` N.  The replicates run one after another through
     the same compiled program (the seed is traced).
+
+    In a partial session (:class:`Session`) stopped by its deadline in replicate
+    r >= 2, the result holds the r whole replicates before it (``replicates`` r,
+    ``n`` r × N, ``asked`` R × N); stopped earlier, :class:`Stopped`.
     """
     _check(points, record_depth)
     replicates = int(replicates)
@@ -1251,15 +1255,22 @@ def run_replicated(
     word = _seed_word(seed)
     runs = []
     for r in range(replicates):
-        runs.append(
-            run(
+        try:
+            res = run(
                 estimator, scene, rays, params, points,
                 seed=int(streams.replicate_seed(word, r)), record_depth=record_depth,
                 chunk=chunk, lanes=lanes, on_chunk=on_chunk, stream=stream,
-            )
-        )  # fmt: skip
-    if runs[-1].partial:  # a stopped replicate: no replicate mean to use
-        raise stopped()
+            )  # fmt: skip
+        except Stopped:
+            res = None
+        if res is None or res.partial:  # a deadline stopped replicate r
+            # a stopped replicate's points are not a point set: no mean to use;
+            # the replicates before it are whole randomisations, an error bar
+            # needs two (the stored state still holds replicate r's chunks)
+            if len(runs) < 2 or not _SESSION.get().partial:
+                raise stopped()
+            break
+        runs.append(res)
     means = np.stack([np.asarray(res.estimate.mean) for res in runs])
     pb_means = np.stack([np.asarray(res.per_bounce.mean) for res in runs])
     return RunResult(
@@ -1268,12 +1279,13 @@ def run_replicated(
         rays=mom.merge_all([res.rays for res in runs]),
         path_length=mom.merge_all([res.path_length for res in runs]),
         terminated_by_rr=np.mean([res.terminated_by_rr for res in runs], axis=0),
-        n=int(points) * replicates,
+        n=int(points) * len(runs),
         seconds=sum(res.seconds for res in runs),
         compile_seconds=sum(res.compile_seconds for res in runs),
         lane_occupancy=float(np.mean([res.lane_occupancy for res in runs])),
-        replicates=replicates,
+        replicates=len(runs),
         points=int(points),
+        asked=int(points) * replicates if len(runs) < replicates else 0,
     )
 
 

@@ -171,10 +171,54 @@ def calibrate(
     rows: list[dict] = []
     power: list[dict] = []
     p_values: dict = {}
-    skipped = 0
+    skipped = sum(1 for s in cfg.scenes if s.is_mesh) * len(cfg.estimators)
+    try:
+        _calibrate_rows(cfg, replications, n, alpha, seed, on_samples,
+                                  tail_samples, ray, rows, power, p_values)  # fmt: skip
+        stop = None
+    except harness.Stopped as err:  # a time limit: the complete rows (see below)
+        if not rows:
+            raise
+        stop = err
+    metadata = {
+        "config_source": cfg.source,
+        "config_name": cfg.name,
+        "replications": replications,
+        "samples": n,
+        "alpha": alpha,
+        "seed": seed,
+        "power_points": POWER_POINTS,
+        "tail_samples": tail_samples,
+        "ks_level": KS_LEVEL,
+        "skipped_mesh_rows": skipped,
+        "wall_seconds": time.perf_counter() - started,
+        **{k: v for k, v in runner.run_metadata(cfg, 0.0, alpha).items()
+           if k in ("mcrender_version", "jax_version", "numpy_version", "python",
+                    "platform", "devices", "date", "git_commit")},
+    }  # fmt: skip
+    if stop is not None:
+        total = sum(1 for s in cfg.scenes if not s.is_mesh) * len(cfg.estimators)
+        metadata.update({
+            "partial": True,
+            "rows_total": total,
+            "partial_note": (
+                f"stopped at the time limit: {len(rows)} of {total} rows are complete "
+                f"and written; the next row ({stop.samples} of {stop.total} samples "
+                "done) and the rows after it are left out; continue with the same "
+                "command and --resume"
+            ),
+        })  # fmt: skip
+    return CalibrationResult(rows, power, p_values, metadata)
+
+
+def _calibrate_rows(cfg, replications, n, alpha, seed, on_samples, tail_samples,
+                    ray, rows, power, p_values) -> None:  # fmt: skip
+    """The rows of :func:`calibrate` (mesh scenes skipped), appended to ``rows``,
+    ``power`` and ``p_values`` as each completes.  A time limit
+    raises :class:`harness.Stopped` between or inside rows (an unfinished row is not
+    appended: its replications hold fewer samples than the others')."""
     for scene_cfg in cfg.scenes:
         if scene_cfg.is_mesh:
-            skipped += len(cfg.estimators)
             continue
         scene = scene_cfg.build()
         in_cap = analytic.first_point_in_cap(scene, ray)
@@ -288,23 +332,6 @@ def calibrate(
                         "sd": sd,
                         "alpha": alpha,
                     })  # fmt: skip
-    metadata = {
-        "config_source": cfg.source,
-        "config_name": cfg.name,
-        "replications": replications,
-        "samples": n,
-        "alpha": alpha,
-        "seed": seed,
-        "power_points": POWER_POINTS,
-        "tail_samples": tail_samples,
-        "ks_level": KS_LEVEL,
-        "skipped_mesh_rows": skipped,
-        "wall_seconds": time.perf_counter() - started,
-        **{k: v for k, v in runner.run_metadata(cfg, 0.0, alpha).items()
-           if k in ("mcrender_version", "jax_version", "numpy_version", "python",
-                    "platform", "devices", "date", "git_commit")},
-    }  # fmt: skip
-    return CalibrationResult(rows, power, p_values, metadata)
 
 
 def _scaled(on_samples, n: int, taken: int):
@@ -425,6 +452,8 @@ def format_report(res: CalibrationResult) -> str:
         "the tail diagnostics mark not testable.  theory: power of the t-test at the "
         "exact variance (noncentral t).",
     ]
+    if md.get("partial"):  # a time limit: the complete rows only
+        out += ["", f"PARTIAL RESULTS: {md['partial_note']}"]
     return "\n".join(out)
 
 

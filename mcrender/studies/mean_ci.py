@@ -20,6 +20,8 @@ class MeanCI(Study):
     summary = "mean ± confidence interval of each configuration against the exact L"
 
     def plots(self, result, folder: Path, title: str) -> list[Path]:
+        if all(r.reference is None for r in result.rows):
+            return []  # triangle scenes only: no exact value to plot against
         path = folder / "mean_ci.png"
         mean_ci(result.rows, path, title=title)
         return [path]
