@@ -53,6 +53,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec as P
 
 from mcrender import limits, types
 from mcrender.estimators.core import sample
@@ -558,6 +559,134 @@ class _Chunk:
         return stats, counts, float(busy.sum()) / max(slots, 1.0)
 
 
+#: The mesh axis of the local devices (:class:`_Group`).
+_AXIS = "chunks"
+#: Which kernel arguments are one per chunk (stacked on the mesh axis); the others
+#: (scene, seed, parameters, a loop's stop width) are the same for every chunk.
+_STACKED = {
+    _prologue: (False, True, True, True, True, True, False, False),
+    _loop: (False, True, True, False, False, False, True),
+    _narrow: (True,),
+}
+
+
+def _own(fn, stacked):
+    """``fn`` on one device's own chunk: its slice of the stacked arguments, its
+    outputs with a mesh axis of 1 again."""
+
+    def body(*args):
+        own = [jax.tree.map(lambda x: x[0], a) if s else a
+               for a, s in zip(args, stacked, strict=True)]  # fmt: skip
+        return jax.tree.map(lambda x: x[None], fn(*own))
+
+    return body
+
+
+@functools.cache
+def _mesh_kernel(fn, n_static: int, devices: tuple):
+    """``fn`` (static arguments first) mapped over a mesh of ``devices``, each device
+    running it alone on its chunk: one program for all of them."""
+    mesh = jax.sharding.Mesh(np.array(devices), (_AXIS,))
+    stacked = _STACKED[fn]
+    specs = tuple(P(_AXIS) if s else P() for s in stacked)
+
+    def kernel(*args):
+        own = _own(functools.partial(fn, *args[:n_static]), stacked)
+        mapped = jax.shard_map(own, mesh=mesh, in_specs=specs, out_specs=P(_AXIS),
+                               check_vma=False)  # fmt: skip
+        return mapped(*args[n_static:])
+
+    return jax.jit(kernel, static_argnums=tuple(range(n_static)))
+
+
+class _Group:
+    """:class:`_Chunk` on D > 1 local devices at once: each program compiled once,
+    ``shard_map``-ped over the devices, chunk j of a call on device j.
+
+    Every device steps its own while_loop to its own end (no collectives), so a
+    device computes what :class:`_Chunk` computes alone, bit for bit; a program
+    returns when the last device is done.  Tail compaction as in :class:`_Chunk`, per
+    device: each one narrows its own lanes, and the host puts back each device's
+    lane statistics.  A call of fewer than D chunks fills the other devices with a
+    chunk of no samples (every lane idle from the start: no step), so one compiled
+    program serves any count."""
+
+    def __init__(self, static, dynamic, devices):
+        estimator, record_depth, group, n_queries, team = static
+        self.devices = tuple(devices)
+        self.size = len(self.devices)
+        mesh = jax.sharding.Mesh(np.array(self.devices), (_AXIS,))
+        self.stacked = jax.sharding.NamedSharding(mesh, P(_AXIS))
+        scene, *_, seed, params = dynamic
+        replicated = jax.sharding.NamedSharding(mesh, P())
+        self.shared = jax.device_put((scene, seed, params), replicated)
+        self.compile_seconds = 0.0
+        chunk = self._stack([dynamic] * self.size)
+        scene, seed, params = self.shared
+        block, ids, nq, first, ns = chunk
+        self.prologue = self._compile(_prologue, static, (scene, *chunk, seed, params))
+        carry = self.prologue.out_info
+        lanes = carry[2].shape[-1]
+        self.widths = _widths(lanes, team)
+        self.loops, self.narrows = [], []
+        loop_static = (estimator, record_depth, group, team)
+        for level, width in enumerate(self.widths):
+            if level:
+                self.narrows.append(self._compile(_narrow, (width,), (carry,)))
+                carry = self.narrows[-1].out_info
+            args = (scene, first, ns, seed, params, np.int32(0), carry)
+            self.loops.append(self._compile(_loop, loop_static, args))
+
+    def _compile(self, fn, static, dynamic):
+        kernel = _mesh_kernel(fn, len(static), self.devices)
+        compiled, seconds = _compiled(kernel, static, dynamic)
+        self.compile_seconds += seconds
+        return compiled
+
+    def _stack(self, dynamics):
+        """The per-chunk arguments of D chunks, stacked, chunk j on device j."""
+        own = [d[1:6] for d in dynamics]
+        stacked = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *own)
+        return jax.device_put(stacked, self.stacked)
+
+    def __call__(self, dynamics: list) -> list:
+        k = len(dynamics)
+        last = dynamics[-1]
+        idle = (*last[:5], np.int32(0), *last[6:])  # no samples: no step
+        chunk = self._stack(list(dynamics) + [idle] * (self.size - k))
+        scene, seed, params = self.shared
+        _, first, valid = chunk[0], chunk[3], chunk[4]
+        carry = self.prologue(scene, *chunk, seed, params)
+        final = None
+        slots = np.zeros(self.size)
+        for level, width in enumerate(self.widths):
+            if level:
+                carry = self.narrows[level - 1](carry)
+            nxt = self.widths[level + 1] if level + 1 < len(self.widths) else 0
+            before = np.asarray(carry[-1], np.int64)
+            carry = self.loops[level](
+                scene, first, valid, seed, params, np.int32(nxt), carry
+            )
+            slots += (np.asarray(carry[-1], np.int64) - before) * width
+            part = jax.tree.map(np.asarray, (carry[5], carry[6], carry[7]))
+            if final is None:
+                final = jax.tree.map(np.array, part)
+            else:  # each device's lane statistics back in their places
+                where = np.asarray(carry[0].index)
+
+                def put(full, new, where=where):
+                    for d in range(self.size):
+                        full[d][..., where[d]] = new[d]
+                    return full
+
+                final = jax.tree.map(put, final, part)
+        outs = []
+        for d in range(k):
+            stats, counts, busy = jax.tree.map(lambda x, d=d: x[d], final)
+            outs.append((stats, counts, float(busy.sum()) / max(slots[d], 1.0)))
+        return outs
+
+
 def _workers() -> int:
     """Chunks run at once: one per core on the CPU, one per device on accelerators."""
     if jax.default_backend() != "cpu":
@@ -925,31 +1054,37 @@ def _chunk_parts(out, qb: int, tpg: int):
 
 
 class _Devices:
-    """The chunk programs on every local device (one compilation each); the m-th
-    chunk a process runs goes to device m % D.  Every device runs the same program,
-    so which one runs a chunk does not change its bits."""
+    """The chunk programs on every local device, compiled once for all of them.
+
+    One device: a :class:`_Chunk` on it, one chunk a call.  D > 1 devices: a
+    :class:`_Group` whose programs are ``shard_map``-ped over a one-axis mesh of the
+    local devices, D chunks a call, chunk j of a group on device j.  Each device runs
+    the single-device program on its own chunk (no collectives), so which device, or
+    which group, runs a chunk does not change its bits."""
 
     def __init__(self, static, dynamic):
         self.devices = jax.local_devices()
-        scene, *_, seed, params = dynamic
-        self.shared = [jax.device_put((scene, seed, params), device)
-                       for device in self.devices]  # fmt: skip
+        self.size = len(self.devices)
+        if self.size > 1:
+            self.program = _Group(static, dynamic, self.devices)
+        else:
+            device = self.devices[0]
+            scene, *_, seed, params = dynamic
+            self.shared = jax.device_put((scene, seed, params), device)
+            self.program = _Chunk(static, self._on(dynamic), device)
+        self.compile_seconds = self.program.compile_seconds
 
-        def build(d):
-            return _Chunk(static, self._on(d, dynamic), self.devices[d])
-
-        self.programs = [build(d) for d in range(len(self.devices))]
-        self.compile_seconds = sum(p.compile_seconds for p in self.programs)
-
-    def _on(self, d: int, dynamic):
-        scene, seed, params = self.shared[d]
+    def _on(self, dynamic):
+        scene, seed, params = self.shared
         _, block, ids, nq, first, ns, _, _ = dynamic
-        moved = jax.device_put((block, ids, nq, first, ns), self.devices[d])
+        moved = jax.device_put((block, ids, nq, first, ns), self.devices[0])
         return (scene, *moved, seed, params)
 
-    def __call__(self, m: int, dynamic):
-        d = m % len(self.devices)
-        return self.programs[d](self._on(d, dynamic))
+    def __call__(self, dynamics: list) -> list:
+        """The outputs of up to ``size`` chunks (kernel arguments), run at once."""
+        if self.size > 1:
+            return self.program(dynamics)
+        return [self.program(self._on(d)) for d in dynamics]
 
 
 def run(
@@ -1117,25 +1252,44 @@ def _execute(sess, call, tasks, first, programs, fold, busy, layout, on_chunk,
     stop = threading.Event()
     total = sum(t[1] * t[2] for t in tasks)
 
-    def execute(m, i):
+    # D local devices run D chunks a call (_Devices): this process's chunks in
+    # groups of D, in order; the thread pool runs groups
+    size = programs.size
+    groups = [mine[j : j + size] for j in range(0, len(mine), size)]
+    group_of = {i: g for g, members in enumerate(groups) for i in members}
+
+    def execute(g):
         if stop.is_set() or (p and exchange.get(f"{tag}/end") is not None):
             return None  # process 0 stopped the run (a deadline)
-        parts, occupancy = _chunk_parts(programs(m, tasks[i][3]), qb, tpg)
-        if p:
-            exchange.put(f"{tag}/t{i}", _payload(parts, occupancy))
-        return parts, occupancy, time.perf_counter()
+        members = groups[g]
+        outs = programs([tasks[i][3] for i in members])
+        results = {}
+        for i, out in zip(members, outs, strict=True):
+            parts, occupancy = _chunk_parts(out, qb, tpg)
+            if p:
+                exchange.put(f"{tag}/t{i}", _payload(parts, occupancy))
+            results[i] = parts, occupancy, time.perf_counter()
+        return results
 
-    workers = min(_workers(), max(1, len(mine)))
+    workers = min(-(-_workers() // size), max(1, len(groups)))
     pool = ThreadPoolExecutor(workers) if workers > 1 else None
     start = time.perf_counter()
     end = start
     futures = {}
     if pool is not None:
-        futures = {i: pool.submit(execute, m, i) for m, i in enumerate(mine)}
-    order = {i: m for m, i in enumerate(mine)}
+        futures = {g: pool.submit(execute, g) for g in range(len(groups))}
+    held = {}  # without a pool: the group of the chunk asked for
 
     def mine_done(i):
-        return futures[i].result() if pool is not None else execute(order[i], i)
+        g = group_of[i]
+        if pool is not None:
+            results = futures[g].result()
+        else:
+            if g not in held:
+                held.clear()
+                held[g] = execute(g)
+            results = held[g]
+        return None if results is None else results[i]
 
     done_samples = sum(t[1] * t[2] for t in tasks[:first])
     try:
