@@ -35,6 +35,14 @@ its addresses, and the chunks are merged in grid order by a fixed tree
 (:class:`Session`) only decide *who* computes a chunk, so results are bit-identical
 for any number of them.  A :class:`Session` also stores the merged state after
 chunks (checkpoint, resume) and stops a run at a deadline.
+
+Local devices: one device runs one chunk a call (:class:`_Chunk`).  D > 1 devices
+run D chunks a call, one each (:class:`_Group`): every program of a chunk is
+compiled once for all of them, ``shard_map``-ped over a one-axis mesh of the local
+devices, and each device runs the single-device program on its own chunk (its own
+while_loops, no collectives), so compile time no longer grows with D and the bits
+are those of one device.  The thread pool then runs groups of D chunks, ``ceil(
+threads / D)`` at once.
 """
 
 from __future__ import annotations
@@ -657,22 +665,28 @@ class _Group:
         scene, seed, params = self.shared
         _, first, valid = chunk[0], chunk[3], chunk[4]
         carry = self.prologue(scene, *chunk, seed, params)
-        final = None
-        slots = np.zeros(self.size)
+        levels = []  # device arrays: the host reads them once every program is queued
         for level, width in enumerate(self.widths):
             if level:
                 carry = self.narrows[level - 1](carry)
             nxt = self.widths[level + 1] if level + 1 < len(self.widths) else 0
-            before = np.asarray(carry[-1], np.int64)
+            before = carry[-1]
             carry = self.loops[level](
                 scene, first, valid, seed, params, np.int32(nxt), carry
             )
-            slots += (np.asarray(carry[-1], np.int64) - before) * width
-            part = jax.tree.map(np.asarray, (carry[5], carry[6], carry[7]))
+            where = carry[0].index if level else None
+            levels.append((width, before, carry[-1], (carry[5], carry[6], carry[7]),
+                           where))  # fmt: skip
+        final = None
+        slots = np.zeros(self.size)
+        for width, before, after, part, where in levels:
+            steps = np.asarray(after, np.int64) - np.asarray(before, np.int64)
+            slots += steps * width
+            part = jax.tree.map(np.asarray, part)
             if final is None:
                 final = jax.tree.map(np.array, part)
             else:  # each device's lane statistics back in their places
-                where = np.asarray(carry[0].index)
+                where = np.asarray(where)
 
                 def put(full, new, where=where):
                     for d in range(self.size):
