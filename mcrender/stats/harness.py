@@ -578,33 +578,54 @@ _STACKED = {
 }
 
 
-def _own(fn, stacked):
-    """``fn`` on one device's own chunk: its slice of the stacked arguments, its
-    outputs with a mesh axis of 1 again."""
+def _ndim(x) -> int:
+    return len(x.shape) if hasattr(x, "shape") else np.ndim(x)
+
+
+def _scalars(fn, args) -> tuple:
+    """Which leaves of ``fn``'s per-chunk arguments ``args`` (one chunk's) are
+    scalars: per argument, a flag per leaf, or None for an argument shared by all."""
+    return tuple(tuple(_ndim(x) == 0 for x in jax.tree.leaves(a)) if s else None
+                 for a, s in zip(args, _STACKED[fn], strict=True))  # fmt: skip
+
+
+def _own(fn, scalars):
+    """``fn`` on one device's own chunk, with that chunk's shapes exactly.
+
+    Across the mesh, a per-chunk array is the D chunks' arrays concatenated on their
+    first axis (a device's block is its own array, no reshape), a scalar the vector
+    of the D chunks' scalars (a device's block: shape [1])."""
 
     def body(*args):
-        own = [jax.tree.map(lambda x: x[0], a) if s else a
-               for a, s in zip(args, stacked, strict=True)]  # fmt: skip
-        return jax.tree.map(lambda x: x[None], fn(*own))
+        own = []
+        for a, flags in zip(args, scalars, strict=True):
+            if flags is not None:
+                leaves, tree = jax.tree.flatten(a)
+                pairs = zip(leaves, flags, strict=True)
+                a = tree.unflatten([x.reshape(()) if f else x for x, f in pairs])
+            own.append(a)
+        out = fn(*own)
+        return jax.tree.map(lambda x: x.reshape((1,)) if x.ndim == 0 else x, out)
 
     return body
 
 
 @functools.cache
 def _mesh_kernel(fn, n_static: int, devices: tuple):
-    """``fn`` (static arguments first) mapped over a mesh of ``devices``, each device
-    running it alone on its chunk: one program for all of them."""
+    """``fn`` (static arguments first, then which per-chunk leaves are scalars)
+    mapped over a mesh of ``devices``, each device running it alone on its chunk:
+    one program for all of them."""
     mesh = jax.sharding.Mesh(np.array(devices), (_AXIS,))
-    stacked = _STACKED[fn]
-    specs = tuple(P(_AXIS) if s else P() for s in stacked)
+    specs = tuple(P(_AXIS) if s else P() for s in _STACKED[fn])
 
     def kernel(*args):
-        own = _own(functools.partial(fn, *args[:n_static]), stacked)
+        scalars = args[n_static]
+        own = _own(functools.partial(fn, *args[:n_static]), scalars)
         mapped = jax.shard_map(own, mesh=mesh, in_specs=specs, out_specs=P(_AXIS),
                                check_vma=False)  # fmt: skip
-        return mapped(*args[n_static:])
+        return mapped(*args[n_static + 1 :])
 
-    return jax.jit(kernel, static_argnums=tuple(range(n_static)))
+    return jax.jit(kernel, static_argnums=tuple(range(n_static + 1)))
 
 
 class _Group:
@@ -632,30 +653,48 @@ class _Group:
         chunk = self._stack([dynamic] * self.size)
         scene, seed, params = self.shared
         block, ids, nq, first, ns = chunk
-        self.prologue = self._compile(_prologue, static, (scene, *chunk, seed, params))
+        one = dynamic  # one chunk's arguments: which leaves are scalars
+        self.prologue = self._compile(_prologue, static, (scene, *chunk, seed, params),
+                                      one)  # fmt: skip
         carry = self.prologue.out_info
-        lanes = carry[2].shape[-1]
+        one_carry = jax.eval_shape(functools.partial(_prologue, *static), *dynamic)
+        lanes = one_carry[2].shape[-1]
         self.widths = _widths(lanes, team)
         self.loops, self.narrows = [], []
         loop_static = (estimator, record_depth, group, team)
         for level, width in enumerate(self.widths):
             if level:
-                self.narrows.append(self._compile(_narrow, (width,), (carry,)))
+                self.narrows.append(
+                    self._compile(_narrow, (width,), (carry,), (one_carry,))
+                )
                 carry = self.narrows[-1].out_info
+                one_carry = jax.eval_shape(functools.partial(_narrow, width), one_carry)
             args = (scene, first, ns, seed, params, np.int32(0), carry)
-            self.loops.append(self._compile(_loop, loop_static, args))
+            one = (None, dynamic[4], dynamic[5], None, None, None, one_carry)
+            self.loops.append(self._compile(_loop, loop_static, args, one))
 
-    def _compile(self, fn, static, dynamic):
+    def _compile(self, fn, static, dynamic, one):
         kernel = _mesh_kernel(fn, len(static), self.devices)
+        static = (*static, _scalars(fn, one))
         compiled, seconds = _compiled(kernel, static, dynamic)
         self.compile_seconds += seconds
         return compiled
 
     def _stack(self, dynamics):
-        """The per-chunk arguments of D chunks, stacked, chunk j on device j."""
+        """The per-chunk arguments of D chunks across the mesh (:func:`_own`), chunk
+        j on device j."""
+
+        def join(*xs):
+            xs = [np.asarray(x) for x in xs]
+            return np.stack(xs) if xs[0].ndim == 0 else np.concatenate(xs)
+
         own = [d[1:6] for d in dynamics]
-        stacked = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *own)
-        return jax.device_put(stacked, self.stacked)
+        return jax.device_put(jax.tree.map(join, *own), self.stacked)
+
+    def _split(self, x):
+        """A per-chunk array across the mesh -> [D, one chunk's shape...]."""
+        x = np.asarray(x)
+        return x.reshape((self.size, x.shape[0] // self.size) + x.shape[1:])
 
     def __call__(self, dynamics: list) -> list:
         k = len(dynamics)
@@ -682,11 +721,11 @@ class _Group:
         for width, before, after, part, where in levels:
             steps = np.asarray(after, np.int64) - np.asarray(before, np.int64)
             slots += steps * width
-            part = jax.tree.map(np.asarray, part)
+            part = jax.tree.map(self._split, part)
             if final is None:
                 final = jax.tree.map(np.array, part)
             else:  # each device's lane statistics back in their places
-                where = np.asarray(where)
+                where = self._split(where)
 
                 def put(full, new, where=where):
                     for d in range(self.size):
