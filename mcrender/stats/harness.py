@@ -41,8 +41,9 @@ run D chunks a call, one each (:class:`_Group`): every program of a chunk is
 compiled once for all of them, ``shard_map``-ped over a one-axis mesh of the local
 devices, and each device runs the single-device program on its own chunk (its own
 while_loops, no collectives), so compile time no longer grows with D and the bits
-are those of one device.  The thread pool then runs groups of D chunks, ``ceil(
-threads / D)`` at once.
+are those of one device.  A group of D chunks is one task of the thread pool (one
+thread per core, divided by D, groups at once); the last group of a run, short of
+chunks, fills its other devices with idle chunks of no samples (the same program).
 """
 
 from __future__ import annotations
