@@ -542,30 +542,56 @@ class _Chunk:
     def __call__(self, dynamic):
         scene, _, _, _, first, valid, seed, params = dynamic
         carry = self.prologue(*dynamic)
-        final = None
-        slots = 0.0
-        for level, width in enumerate(self.widths):
-            if level:
-                carry = self.narrows[level - 1](carry)
-            nxt = self.widths[level + 1] if level + 1 < len(self.widths) else 0
-            before = int(carry[-1])
-            carry = self.loops[level](
-                scene, first, valid, seed, params, np.int32(nxt), carry
-            )
-            slots += (int(carry[-1]) - before) * width
-            part = jax.tree.map(np.asarray, (carry[5], carry[6], carry[7]))
-            if final is None:
-                final = jax.tree.map(np.array, part)
-            else:  # the lanes' statistics back in their places
-                where = np.asarray(carry[0].index)
+        loop_args = (scene, first, valid, seed, params)
+        levels = _queue_widths(self, carry, loop_args)
+        ((stats, counts, busy),), slots = _lane_statistics(
+            levels, lambda x: np.asarray(x)[None], 1
+        )
+        return stats, counts, float(busy.sum()) / max(slots[0], 1.0)
 
-                def put(full, new, where=where):
-                    full[..., where] = new
-                    return full
 
-                final = jax.tree.map(put, final, part)
-        stats, counts, busy = final
-        return stats, counts, float(busy.sum()) / max(slots, 1.0)
+def _queue_widths(programs, carry, loop_args) -> list:
+    """Run a chunk's loops of decreasing width (narrowing between them) after its
+    prologue's ``carry``; returns per width (width, iterations before, after, lane
+    statistics, lane indices or None), device arrays all: the host reads them once
+    every program is queued.  ``programs``: a :class:`_Chunk` or :class:`_Group`."""
+    widths = programs.widths
+    levels = []
+    for level, width in enumerate(widths):
+        if level:
+            carry = programs.narrows[level - 1](carry)
+        nxt = widths[level + 1] if level + 1 < len(widths) else 0
+        before = carry[-1]
+        carry = programs.loops[level](*loop_args, np.int32(nxt), carry)
+        where = carry[0].index if level else None
+        levels.append((width, before, carry[-1], (carry[5], carry[6], carry[7]),
+                       where))  # fmt: skip
+    return levels
+
+
+def _lane_statistics(levels, split, size: int):
+    """The lane statistics of ``size`` chunks run together, each narrower width's
+    lanes put back in their places; and each chunk's lane-steps (slots).
+
+    ``split`` maps a device array of the chunks' values to [size, one chunk's...]."""
+    final = None
+    slots = np.zeros(size)
+    for width, before, after, part, where in levels:
+        steps = np.asarray(after, np.int64) - np.asarray(before, np.int64)
+        slots += steps.reshape(size) * width
+        part = jax.tree.map(split, part)
+        if final is None:
+            final = jax.tree.map(np.array, part)
+        else:  # each chunk's lane statistics back in their places
+            where = split(where)
+
+            def put(full, new, where=where):
+                for d in range(size):
+                    full[d][..., where[d]] = new[d]
+                return full
+
+            final = jax.tree.map(put, final, part)
+    return [jax.tree.map(lambda x, d=d: x[d], final) for d in range(size)], slots
 
 
 #: The mesh axis of the local devices (:class:`_Group`).
@@ -703,42 +729,12 @@ class _Group:
         idle = (*last[:5], np.int32(0), *last[6:])  # no samples: no step
         chunk = self._stack(list(dynamics) + [idle] * (self.size - k))
         scene, seed, params = self.shared
-        _, first, valid = chunk[0], chunk[3], chunk[4]
+        first, valid = chunk[3], chunk[4]
         carry = self.prologue(scene, *chunk, seed, params)
-        levels = []  # device arrays: the host reads them once every program is queued
-        for level, width in enumerate(self.widths):
-            if level:
-                carry = self.narrows[level - 1](carry)
-            nxt = self.widths[level + 1] if level + 1 < len(self.widths) else 0
-            before = carry[-1]
-            carry = self.loops[level](
-                scene, first, valid, seed, params, np.int32(nxt), carry
-            )
-            where = carry[0].index if level else None
-            levels.append((width, before, carry[-1], (carry[5], carry[6], carry[7]),
-                           where))  # fmt: skip
-        final = None
-        slots = np.zeros(self.size)
-        for width, before, after, part, where in levels:
-            steps = np.asarray(after, np.int64) - np.asarray(before, np.int64)
-            slots += steps * width
-            part = jax.tree.map(self._split, part)
-            if final is None:
-                final = jax.tree.map(np.array, part)
-            else:  # each device's lane statistics back in their places
-                where = self._split(where)
-
-                def put(full, new, where=where):
-                    for d in range(self.size):
-                        full[d][..., where[d]] = new[d]
-                    return full
-
-                final = jax.tree.map(put, final, part)
-        outs = []
-        for d in range(k):
-            stats, counts, busy = jax.tree.map(lambda x, d=d: x[d], final)
-            outs.append((stats, counts, float(busy.sum()) / max(slots[d], 1.0)))
-        return outs
+        levels = _queue_widths(self, carry, (scene, first, valid, seed, params))
+        outs, slots = _lane_statistics(levels, self._split, self.size)
+        return [(stats, counts, float(busy.sum()) / max(slots[d], 1.0))
+                for d, (stats, counts, busy) in enumerate(outs[:k])]  # fmt: skip
 
 
 def _workers() -> int:
