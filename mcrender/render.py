@@ -30,7 +30,7 @@ class Image(NamedTuple):
     stderr_y: np.ndarray  # [H, W] standard error of the pixel luminance
     #: [H, W] samples each pixel holds (int64): ``spp`` everywhere in a complete
     #: image; in a partial one (a time limit) nearly equal counts, ``spp`` the fewest
-    samples: np.ndarray | None = None
+    samples: np.ndarray
     #: the samples per pixel asked for, when the image is partial; 0 if complete
     asked: int = 0
 
@@ -41,9 +41,7 @@ class Image(NamedTuple):
 
     @property
     def paths_per_second(self) -> float:
-        if self.samples is not None:
-            return float(np.sum(self.samples)) / self.seconds
-        return self.rgb.shape[0] * self.rgb.shape[1] * self.spp / self.seconds
+        return float(np.sum(self.samples)) / self.seconds
 
     @property
     def rays_per_second(self) -> float:

@@ -146,7 +146,7 @@ def write_exr_and_preview(path, image, attributes: dict, exposure=0.0) -> None:
 
     path = Path(path)
     extra = {"rays_per_sample": image.rays_map.astype(np.float32)}
-    if getattr(image, "partial", False):  # a time limit: what each pixel holds
+    if image.partial:  # a time limit: what each pixel holds
         extra["samples"] = np.minimum(image.samples, 2**32 - 1).astype(np.uint32)
         attributes = {**attributes, "spp": int(image.spp), "partial": True,
                       "spp_asked": int(image.asked),
