@@ -44,13 +44,13 @@ the ``libLLVM-19.so`` it installs); ``--variant scalar_rgb`` needs none.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 from pathlib import Path
 
 import jax
 import numpy as np
+from mitsuba_reference import Renderer, load_average, scene_dict  # beside this
 
 from mcrender import termination
 from mcrender.estimators import path
@@ -60,14 +60,6 @@ from mcrender.scenes import mesh
 HERE = Path(__file__).resolve().parent
 SCENE_DIR = HERE.parent / "mcrender" / "data" / "scenes" / "cornell-box"
 Y = 3  # the luminance channel of the harness's (R, G, B, Y)
-
-
-def _load() -> str:
-    return (
-        open("/proc/loadavg").read().split()[0]
-        if os.path.exists("/proc/loadavg")
-        else "?"
-    )
 
 
 class Ours:
@@ -95,14 +87,11 @@ class Theirs:
         import drjit as dr
         import mitsuba as mi
 
-        sys.path.insert(0, str(HERE))
-        import mitsuba_reference
-
         mi.set_variant(variant)
         dr.set_thread_count(threads)
         self.label = f"Mitsuba {mi.__version__} {variant} path"
-        self.timed = mitsuba_reference.Renderer(SCENE_DIR, size, threads, variant)
-        desc = mitsuba_reference.scene_dict(SCENE_DIR, size)
+        self.timed = Renderer(SCENE_DIR, size, threads, variant)
+        desc = scene_dict(SCENE_DIR, size)
         desc["integrator"] = {"type": "moment", "nested": desc["integrator"]}
         self.moment = mi.load_dict(desc)
         names = list(self.moment.integrator().aov_names())
@@ -136,7 +125,8 @@ def main(argv=None) -> int:
         ap.error("--repeats and --spp must be >= 1, --variance-spp >= 2")
 
     print(
-        f"load at start {_load()}; jax {jax.__version__}, {jax.devices()[0]}; "
+        f"load at start {load_average()}; jax {jax.__version__}, "
+        f"{jax.devices()[0]}; "
         f"{args.size}^2 pixels, {args.spp} spp timed, {args.repeats} rounds"
     )
     ours = [
@@ -203,7 +193,8 @@ def main(argv=None) -> int:
     for est in ours:
         print(f"  {est.label}: " + ", ".join(f"{t * 1e6:.3f} us" for t in est.seconds))
     print(
-        f"load at end {_load()}; variance from {args.variance_renders} renders of "
+        f"load at end {load_average()}; variance from {args.variance_renders} "
+        "renders of "
         f"{args.variance_spp} spp each (Mitsuba: its moment integrator, Y channel)"
     )
     return 0

@@ -37,6 +37,7 @@ import time
 
 import jax.numpy as jnp
 import numpy as np
+from mitsuba_reference import load_average, sensor, timed_render  # beside this script
 
 from mcrender import termination
 from mcrender.estimators import path
@@ -48,13 +49,6 @@ from mcrender.types import Ray
 ALBEDO, Q = 0.8, 0.2
 EXACT = 1.0 / (1.0 - ALBEDO)
 mi = dr = None  # mitsuba and drjit, imported by mitsuba_furnace
-
-
-def _load() -> str:
-    try:
-        return open("/proc/loadavg").read().split()[0]
-    except OSError:
-        return "?"
 
 
 def mitsuba_furnace(variant: str, threads: int, side: int, count_aov: bool):
@@ -107,21 +101,7 @@ def mitsuba_furnace(variant: str, threads: int, side: int, count_aov: bool):
         {
             "type": "scene",
             "integrator": {"type": "mcrender_furnace", "q": Q, "count": count_aov},
-            "sensor": {
-                "type": "perspective",
-                "fov": 60.0,
-                "to_world": mi.ScalarTransform4f().look_at(
-                    origin=[0, 0, 0], target=[0, 0, 1], up=[0, 1, 0]
-                ),
-                "film": {
-                    "type": "hdrfilm",
-                    "width": side,
-                    "height": side,
-                    "rfilter": {"type": "box"},
-                    "pixel_format": "rgb",
-                },
-                "sampler": {"type": "independent", "sample_count": 1},
-            },
+            "sensor": sensor(side, 60.0, [0, 0, 0], [0, 0, 1], [0, 1, 0]),
             "sphere": {
                 "type": "sphere",
                 "radius": 1.0,
@@ -151,7 +131,7 @@ def main(argv=None) -> int:
     spp = max(1, round(args.paths / side**2))
     n = side * side * spp
     print(
-        f"load at start {_load()}; furnace albedo {ALBEDO}, q = {Q}, {n} paths "
+        f"load at start {load_average()}; furnace albedo {ALBEDO}, q = {Q}, {n} paths "
         f"({side}^2 x {spp} spp on Mitsuba's side), {args.repeats} rounds"
     )
 
@@ -168,12 +148,8 @@ def main(argv=None) -> int:
     _, _, mscene = mitsuba_furnace(args.variant, args.threads, side, False)
 
     def theirs(seed):
-        dr.sync_thread()
-        start = time.perf_counter()
-        img = mi.render(mscene, spp=spp, seed=seed)
-        dr.eval(img)
-        dr.sync_thread()
-        return time.perf_counter() - start, np.asarray(img, np.float64)
+        img, seconds = timed_render(mscene, spp, seed)
+        return seconds, img
 
     ours(0)
     theirs(0)
@@ -222,7 +198,8 @@ def main(argv=None) -> int:
         + ", ".join(f"{t:.3f}" for t in t_theirs)
     )
     print(
-        f"load at end {_load()}; jax devices: cpu; Mitsuba threads {args.threads}"
+        f"load at end {load_average()}; jax devices: cpu; "
+        f"Mitsuba threads {args.threads}"
         f"{'' if 'DRJIT_LIBLLVM_PATH' in os.environ else ' (no DRJIT_LIBLLVM_PATH)'}"
     )
     return 0

@@ -22,11 +22,9 @@ whole-image mean luminance of each (a check that they render the same scene).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +33,11 @@ import trimesh
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from benchmarks.mitsuba_reference import (  # noqa: E402
+    cornell_sensor,
+    load_average,
+    timed_render,
+)
 from benchmarks.tessellated import SIZES, triangles  # noqa: E402
 from mcrender import termination  # noqa: E402
 from mcrender.estimators import path  # noqa: E402
@@ -44,37 +47,12 @@ from mcrender.scenes import mesh  # noqa: E402
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
-def _load() -> str:
-    try:
-        return open("/proc/loadavg").read().split()[0]
-    except OSError:
-        return "?"
-
-
 def mitsuba_scene(mi, v, albedo, emission, folder: Path, size: int):
     """Mitsuba's description of the triangles: one PLY shape per material."""
-    cam = json.loads(
-        (Path(mesh.load("cornell-box").source).parent / "camera.json").read_text()
-    )
     scene = {
         "type": "scene",
         "integrator": {"type": "path", "max_depth": -1, "rr_depth": 5},
-        "sensor": {
-            "type": "perspective",
-            "fov": float(cam["fov_y_deg"]),
-            "fov_axis": "y",
-            "to_world": mi.ScalarTransform4f().look_at(
-                origin=cam["origin"], target=cam["target"], up=cam["up"]
-            ),
-            "film": {
-                "type": "hdrfilm",
-                "width": size,
-                "height": size,
-                "rfilter": {"type": "box"},
-                "pixel_format": "rgb",
-            },
-            "sampler": {"type": "independent", "sample_count": 1},
-        },
+        "sensor": cornell_sensor(Path(mesh.load("cornell-box").source).parent, size),
     }
     keys = np.concatenate([albedo, emission], axis=1)
     groups, inverse = np.unique(keys, axis=0, return_inverse=True)
@@ -121,7 +99,7 @@ def main(argv=None) -> int:
     cam = mesh.load("cornell-box").camera.with_resolution(args.size, args.size)
     paths = args.size * args.size * args.spp
     print(
-        f"load at start {_load()}; {args.size}^2 x {args.spp} spp; Mitsuba "
+        f"load at start {load_average()}; {args.size}^2 x {args.spp} spp; Mitsuba "
         f"{mi.__version__} {args.variant}, {args.threads} threads"
     )
     rows = []
@@ -137,13 +115,9 @@ def main(argv=None) -> int:
                 img = render(est, ours, cam, params, args.spp, seed=2 + r)
                 t_o.append(img.seconds)
                 y_o.append(float(img.rgb.reshape(-1, 3).mean(0) @ LUMINANCE))
-                dr.sync_thread()
-                start = time.perf_counter()
-                out = mi.render(theirs, spp=args.spp, seed=2 + r)
-                dr.eval(out)
-                dr.sync_thread()
-                t_t.append(time.perf_counter() - start)
-                pix = np.asarray(out, np.float64)[..., :3]
+                out, seconds = timed_render(theirs, args.spp, 2 + r)
+                t_t.append(seconds)
+                pix = out[..., :3]
                 y_t.append(float(pix.reshape(-1, 3).mean(0) @ LUMINANCE))
             ratio = statistics.median(b / a for a, b in zip(t_o, t_t, strict=True))
             rows.append(
@@ -168,7 +142,7 @@ def main(argv=None) -> int:
             f"{name:>6} {t:>9} {a:>19.3f} {b:>18.3f} {ratio:>7.3f} {yo:>12.5f} "
             f"{yt:>15.5f}"
         )
-    print(f"load at end {_load()}; ratio: median of per-round paths/s ratios")
+    print(f"load at end {load_average()}; ratio: median of per-round paths/s ratios")
     return 0
 
 

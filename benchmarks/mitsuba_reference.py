@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -80,9 +81,7 @@ def _usemtl(obj: Path) -> str:
 
 def scene_dict(scene_dir: Path, size: int, rr_depth: int = 5, max_depth: int = -1):
     """The Mitsuba scene description of the Cornell box (see the module docstring)."""
-    import mitsuba as mi
 
-    cam = json.loads((scene_dir / "camera.json").read_text())
     mats = _materials(scene_dir / "cornell_box.mtl")
     scene = {
         "type": "scene",
@@ -91,24 +90,7 @@ def scene_dict(scene_dir: Path, size: int, rr_depth: int = 5, max_depth: int = -
             "max_depth": max_depth,
             "rr_depth": rr_depth,
         },
-        "sensor": {
-            "type": "perspective",
-            "fov": float(cam["fov_y_deg"]),
-            "fov_axis": "y",
-            "near_clip": float(cam.get("near_clip", 0.001)),
-            "far_clip": float(cam.get("far_clip", 100.0)),
-            "to_world": mi.ScalarTransform4f().look_at(
-                origin=cam["origin"], target=cam["target"], up=cam["up"]
-            ),
-            "film": {
-                "type": "hdrfilm",
-                "width": size,
-                "height": size,
-                "rfilter": {"type": "box"},
-                "pixel_format": "rgb",
-            },
-            "sampler": {"type": "independent", "sample_count": 1},
-        },
+        "sensor": cornell_sensor(scene_dir, size),
     }
     for name in OBJECTS:
         path = scene_dir / f"{name}.obj"
@@ -131,6 +113,60 @@ def scene_dict(scene_dir: Path, size: int, rr_depth: int = 5, max_depth: int = -
     return scene
 
 
+def sensor(size: int, fov_y: float, origin, target, up, near_clip: float = 0.001,
+           far_clip: float = 100.0) -> dict:  # fmt: skip
+    """A perspective camera with a ``size``² RGB film, box filter, independent
+    sampler: the sensor of every Mitsuba scene of the benchmarks."""
+    import mitsuba as mi
+
+    return {
+        "type": "perspective",
+        "fov": float(fov_y),
+        "fov_axis": "y",
+        "near_clip": float(near_clip),
+        "far_clip": float(far_clip),
+        "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=up),
+        "film": {
+            "type": "hdrfilm",
+            "width": size,
+            "height": size,
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+        },
+        "sampler": {"type": "independent", "sample_count": 1},
+    }
+
+
+def cornell_sensor(scene_dir: Path, size: int) -> dict:
+    """The Cornell box's camera (``camera.json`` in ``scene_dir``) as a sensor."""
+    cam = json.loads((Path(scene_dir) / "camera.json").read_text())
+    return sensor(size, cam["fov_y_deg"], cam["origin"], cam["target"], cam["up"],
+                  cam.get("near_clip", 0.001), cam.get("far_clip", 100.0))  # fmt: skip
+
+
+def timed_render(scene, spp: int, seed: int):
+    """(image [H, W, channels] float64, wall seconds) of one Mitsuba render, the
+    threads synchronised before and after (``mi.set_variant`` done)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    dr.sync_thread()
+    start = time.perf_counter()
+    img = mi.render(scene, spp=spp, seed=seed)
+    dr.eval(img)
+    dr.sync_thread()
+    seconds = time.perf_counter() - start
+    return np.array(img, dtype=np.float64), seconds
+
+
+def load_average() -> str:
+    """The 1-minute load average, for the benchmarks' reports ("?" if unknown)."""
+    try:
+        return f"{os.getloadavg()[0]:.2f}"
+    except OSError:
+        return "?"
+
+
 class Renderer:
     def __init__(self, scene_dir, size, threads, variant, rr_depth=5, max_depth=-1):
         import drjit as dr
@@ -147,14 +183,8 @@ class Renderer:
 
     def render(self, spp: int, seed: int):
         """(image [H, W, 3] float64, seconds)."""
-        dr, mi = self.dr, self.mi
-        dr.sync_thread()
-        start = time.perf_counter()
-        img = mi.render(self.scene, spp=spp, seed=seed)
-        dr.eval(img)
-        dr.sync_thread()
-        seconds = time.perf_counter() - start
-        return np.array(img, dtype=np.float64)[..., :3], seconds
+        img, seconds = timed_render(self.scene, spp, seed)
+        return img[..., :3], seconds
 
     def reference(self, spp: int, renders: int, seed: int):
         images, total = [], 0.0
