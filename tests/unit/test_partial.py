@@ -55,7 +55,12 @@ def test_a_render_stopped_at_its_time_limit_writes_a_partial_image(
     attrs = part.attributes
     assert attrs["partial"] is True and attrs["spp"] == 2048
     assert (attrs["spp_asked"], attrs["samples_held"]) == (4096, 131072)
-    # the first half of every pixel's samples: near the whole image, not equal
+    # the first half of every pixel's samples: near the whole image, not equal.
+    # A fixed-seed check, not a hypothesis test: the half is a subset of the whole,
+    # so z is at most ~0.7 of a z between independent images; |z| < 6 for all 192
+    # values would fail by chance with probability < 192 x 2e-9 (normal tails).
+    # It catches gross errors (statistics divided by the counts asked instead of
+    # those held: a mean off by 2x, z in the tens), not a subtle bias
     assert not np.array_equal(part.rgb, full.rgb)
     z = (part.rgb - full.rgb) / np.sqrt(part.stderr**2 + full.stderr**2 + 1e-30)
     assert np.all(np.abs(z[full.stderr > 0]) < 6)
