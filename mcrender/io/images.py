@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import math
 import os
+import struct
+import zlib
 from typing import Any
 
-import matplotlib.image
 import numpy as np
 
 from mcrender.io.exr import atomic_file
 
 __all__ = [
+    "encode_png",
     "preview_srgb8",
     "srgb_encode",
     "write_png_preview",
@@ -98,9 +100,8 @@ def write_png_preview(path: str | os.PathLike, rgb: Any, exposure: float = 0.0) 
     """Write an 8-bit sRGB PNG preview of a linear image, atomically.
 
     The image is tone-mapped by :func:`preview_srgb8` (``2**exposure`` scale,
-    clamp to [0, 1], sRGB OETF, 8 bits) and written with
-    :func:`matplotlib.image.imsave`, which always stores RGBA: the PNG has an
-    opaque alpha channel, so ``matplotlib.pyplot.imread`` returns ``[H, W, 4]``.
+    clamp to [0, 1], sRGB OETF, 8 bits) and stored as an 8-bit RGB PNG (no alpha)
+    with an ``sRGB`` chunk and a ``Description`` text (:func:`encode_png`).
     The file appears only once complete (temporary file plus :func:`os.replace`).
 
     Args:
@@ -120,7 +121,38 @@ def write_png_preview(path: str | os.PathLike, rgb: Any, exposure: float = 0.0) 
         )
     }
     with atomic_file(path) as stream:
-        matplotlib.image.imsave(stream, pixels, format="png", metadata=metadata)
+        stream.write(encode_png(pixels, metadata))
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    crc = zlib.crc32(data, zlib.crc32(kind))
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+
+def encode_png(pixels: np.ndarray, text: dict[str, str] | None = None) -> bytes:
+    """The bytes of an 8-bit RGB PNG of ``pixels`` (``[H, W, 3]`` uint8, sRGB).
+
+    Written here rather than through an image library: the PNG format (ISO/IEC
+    15948) needs only zlib, and importing matplotlib to write one took 0.27 s of a
+    warm ``mcrender render`` (``benchmarks/README.md``, "Start-up").  Rows use
+    filter type 0 (none); an ``sRGB`` chunk (perceptual intent) says how to show
+    the values; ``text`` becomes Latin-1 ``tEXt`` chunks.
+    """
+    pixels = np.ascontiguousarray(pixels)
+    if pixels.dtype != np.uint8 or pixels.ndim != 3 or pixels.shape[-1] != 3:
+        raise ValueError(f"pixels must be uint8 [H, W, 3], got {pixels.dtype} "
+                         f"{pixels.shape}")  # fmt: skip
+    height, width, _ = pixels.shape
+    rows = np.zeros((height, 1 + 3 * width), np.uint8)  # filter byte 0, then RGB
+    rows[:, 1:] = pixels.reshape(height, 3 * width)
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    chunks = [_png_chunk(b"IHDR", header), _png_chunk(b"sRGB", b"\x00")]
+    for key, value in (text or {}).items():
+        entry = key.encode("latin-1") + b"\x00" + value.encode("latin-1", "replace")
+        chunks.append(_png_chunk(b"tEXt", entry))
+    chunks.append(_png_chunk(b"IDAT", zlib.compress(rows.tobytes(), 6)))
+    chunks.append(_png_chunk(b"IEND", b""))
+    return b"\x89PNG\r\n\x1a\n" + b"".join(chunks)
 
 
 #: The EXR attribute of an image rendered with one sample per pixel.

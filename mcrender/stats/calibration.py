@@ -43,8 +43,8 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
-from scipy import stats as _st
 
+from mcrender._lazy import scipy_stats as _st
 from mcrender.stats import harness, tests
 from mcrender.stats import moments as mom
 from mcrender.types import Ray

@@ -51,9 +51,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats as _st
 
 from mcrender import types
+from mcrender._lazy import scipy_stats as _st
 from mcrender.stats.tests import holm
 
 __all__ = [

@@ -16,7 +16,8 @@ import math
 from typing import Any, NamedTuple
 
 import numpy as np
-from scipy import stats as _st
+
+from mcrender._lazy import scipy_stats as _st
 
 from .moments import (
     Moments,

@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats as _st
 
 from mcrender import runner, schema
+from mcrender._lazy import scipy_stats as _st
 from mcrender.io import plots, results
 from mcrender.io.plots import plt
 from mcrender.scenes import analytic

@@ -380,11 +380,12 @@ def test_png_preview_is_readable(tmp_path):
     path = tmp_path / "preview.png"
     rgb = np.abs(_image())
     write_png_preview(path, rgb, exposure=-1.0)
-    read = plt.imread(path)
-    assert read.shape == (H, W, 4)  # imsave writes RGBA, with opaque alpha
-    np.testing.assert_array_equal(read[..., 3], 1.0)
+    read = plt.imread(path)  # an independent decoder (matplotlib's, libpng's rules)
+    assert read.shape == (H, W, 3)  # 8-bit RGB, no alpha
     expected = preview_srgb8(rgb, exposure=-1.0)
-    np.testing.assert_array_equal(np.rint(read[..., :3] * 255), expected)
+    np.testing.assert_array_equal(np.rint(read * 255), expected)
+    data = path.read_bytes()
+    assert b"sRGB" in data and b"tEXtDescription\x00mcrender preview" in data
     assert list(tmp_path.iterdir()) == [path]
 
 
@@ -394,3 +395,15 @@ def test_png_preview_rejects_nan_and_writes_nothing(tmp_path):
     with pytest.raises(ValueError, match="shape"):
         write_png_preview(tmp_path / "preview.png", np.zeros((H, W)))
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 5), (17, 2)])
+def test_png_encoder_round_trips_through_an_independent_decoder(tmp_path, shape):
+    from mcrender.io.images import encode_png
+
+    pixels = np.random.default_rng(7).integers(0, 256, shape + (3,), dtype=np.uint8)
+    path = tmp_path / "p.png"
+    path.write_bytes(encode_png(pixels, {"Title": "x"}))
+    np.testing.assert_array_equal(np.rint(plt.imread(path) * 255), pixels)
+    with pytest.raises(ValueError, match="uint8"):
+        encode_png(pixels.astype(np.float32))
