@@ -564,6 +564,8 @@ def _check_resolution(cam, name: str) -> None:
 
 
 def _render(args) -> int:
+    import numpy as np
+
     from mcrender import __version__, schema
     from mcrender.io import images
     from mcrender.render import render
@@ -594,7 +596,10 @@ def _render(args) -> int:
         _check_resolution(cam, "--width/--height")
     else:
         _check_resolution(cam, f"{args.scene}: the camera's resolution")
-    if getattr(settings, "nee", False) and not bool(loaded.scene.light_pmf.sum() > 0):
+    if (
+        getattr(settings, "nee", False)
+        and not np.asarray(loaded.scene.light_pmf).sum() > 0
+    ):
         raise _BadInput(f"{args.scene}: next-event estimation needs an emitter")
     from mcrender import termination
 
@@ -892,6 +897,8 @@ def compilation_cache() -> Path | None:
     hit is the same executable: results do not change.  A folder that cannot be
     made leaves the cache off (no error: it is only speed).  Every program is
     stored, whatever its compile time, so what a run stores does not depend on load.
+    Its ``programs/`` folder holds the traced chunk programs
+    (:mod:`mcrender.stats.programs`), so that a hit skips tracing and lowering too.
     """
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return None
@@ -914,6 +921,10 @@ def compilation_cache() -> Path | None:
     # run and in 0.6 s by the next would be compiled again by both).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # and the traced chunk programs, so that a hit need not trace and lower them
+    from mcrender.stats import programs
+
+    programs.enable(folder / "programs")
     return folder
 
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from mcrender import types
@@ -279,26 +279,33 @@ def build(
     scale = max(1.0, float(np.abs(vertices).max()))
     rows, prim_tris, tri_prim = intersection_table(vertices, pair=pair_quads)
     items = acceleration_table(vertices, rows, prim_tris, accel)
-    f32 = jnp.float32
+    f32, i32 = np.float32, np.int32
     return TriangleScene(
-        v0=jnp.asarray(v0, f32),
-        e1=jnp.asarray(e1, f32),
-        e2=jnp.asarray(e2, f32),
-        normal=jnp.asarray(normal, f32),
-        albedo=jnp.asarray(albedo, f32),
-        emission=jnp.asarray(emission, f32),
-        area=jnp.asarray(area, f32),
-        area_cdf=jnp.asarray(area_cdf, f32),
-        emitters=jnp.asarray(emitters, jnp.int32),
-        light_cdf=jnp.asarray(light_cdf, f32),
-        light_pmf=jnp.asarray(light_pmf, f32),
-        eps_offset=jnp.asarray(1e-4 * scale, f32),
-        total_area=jnp.asarray(total_area, f32),
-        rows=jnp.asarray(rows, f32),
-        prim_tris=jnp.asarray(prim_tris, jnp.int32),
-        tri_prim=jnp.asarray(tri_prim, jnp.int32),
-        bvh=jnp.asarray(items, f32),
+        v0=_device(v0, f32),
+        e1=_device(e1, f32),
+        e2=_device(e2, f32),
+        normal=_device(normal, f32),
+        albedo=_device(albedo, f32),
+        emission=_device(emission, f32),
+        area=_device(area, f32),
+        area_cdf=_device(area_cdf, f32),
+        emitters=_device(emitters, i32),
+        light_cdf=_device(light_cdf, f32),
+        light_pmf=_device(light_pmf, f32),
+        eps_offset=_device(1e-4 * scale, f32),
+        total_area=_device(total_area, f32),
+        rows=_device(rows, f32),
+        prim_tris=_device(prim_tris, i32),
+        tri_prim=_device(tri_prim, i32),
+        bvh=_device(items, f32),
     )
+
+
+def _device(values, dtype) -> jax.Array:
+    """``values`` as a device array of ``dtype``, converted by NumPy (the same
+    rounding): ``jnp.asarray(x, dtype)`` of a float64 array compiles a conversion
+    program, one per table and process (about 20 ms each, cache hits included)."""
+    return jax.device_put(np.asarray(values, dtype))
 
 
 def acceleration_table(vertices, rows, prim_tris, accel: str = "auto") -> np.ndarray:

@@ -69,6 +69,7 @@ from mcrender.estimators.core import sample
 from mcrender.sampling import streams
 from mcrender.sampling.streams import offset_key, split_index
 from mcrender.stats import moments as mom
+from mcrender.stats import programs
 from mcrender.types import Estimator, Ray
 
 __all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count", "grid",
@@ -472,6 +473,14 @@ _NARROW = jax.jit(_narrow, static_argnums=0)
 #: (AVX-512; faster there, the same results).
 _CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 _COMPILED: dict[Any, Any] = {}
+#: The chunk programs that :mod:`~mcrender.stats.programs` may keep on disk, with the
+#: structure of their results (a loop and a narrowing return their carry; the
+#: prologue's is found by a trace, which is cheap).
+_OUT_TREES = {
+    _PROLOGUE: None,
+    _LOOP: lambda dynamic: jax.tree.structure(dynamic[-1]),
+    _NARROW: lambda dynamic: jax.tree.structure(dynamic[0]),
+}
 
 
 def _compiled(kernel, static, dynamic, device=None):
@@ -487,9 +496,14 @@ def _compiled(kernel, static, dynamic, device=None):
     if hit is not None:
         return hit, 0.0
     start = time.perf_counter()
-    lowered = kernel.lower(*static, *dynamic)
     options = _CPU_OPTIONS if jax.default_backend() == "cpu" else {}
-    compiled = lowered.compile(compiler_options=options)
+    compiled = None
+    if kernel in _OUT_TREES:  # a single-device chunk program: through the disk cache
+        compiled = programs.compile_program(kernel, static, dynamic, options,
+                                            _OUT_TREES[kernel])  # fmt: skip
+    if compiled is None:
+        lowered = kernel.lower(*static, *dynamic)
+        compiled = lowered.compile(compiler_options=options)
     seconds = time.perf_counter() - start
     _COMPILED[key] = compiled
     return compiled, seconds
@@ -818,10 +832,13 @@ def _tasks(n_queries: int, n: int, qb: int, sc: int, scene, rays: Ray, seed, par
     more than 2^32 samples.  ``seed`` is the run's
     :class:`~mcrender.sampling.streams.StreamSeed`."""
     blocks = []
+    # gathered on the host: an eager gather on the device compiles programs
+    origin, direction = np.asarray(rays.origin), np.asarray(rays.direction)
     for q0 in range(0, n_queries, qb):
         idx = np.minimum(np.arange(q0, q0 + qb), n_queries - 1)
-        blocks.append((min(qb, n_queries - q0), Ray(rays.origin[idx],
-                       rays.direction[idx]), jnp.asarray(idx, jnp.uint32)))  # fmt: skip
+        block = jax.device_put(Ray(origin[idx], direction[idx]))
+        ids = jax.device_put(idx.astype(np.uint32))
+        blocks.append((min(qb, n_queries - q0), block, ids))
     tasks = []
     for s0 in range(0, n, sc):
         ns = min(sc, n - s0)

@@ -320,11 +320,15 @@ def test_the_persistent_compilation_cache_serves_a_second_run(tmp_path) -> None:
 
     first = render("first", env)
     entries = sorted(p.name for p in cache.iterdir())
-    assert entries, "the first run stored its programs"
+    traced = sorted(p.name for p in (cache / "programs").iterdir())
+    assert entries and traced, "the first run stored its programs"
     second = render("second", env)
     assert sorted(p.name for p in cache.iterdir()) == entries  # all hits
+    assert sorted(p.name for p in (cache / "programs").iterdir()) == traced
     a, b = exr.read_exr(first), exr.read_exr(second)
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.variance, b.variance)
-    # off: a new cache folder is never made
-    render("third", {**env, "MCRENDER_CACHE_DIR": ""})
+    # off: a new cache folder is never made, and the programs lowered directly
+    # compute the same bits
+    c = exr.read_exr(render("third", {**env, "MCRENDER_CACHE_DIR": ""}))
     assert sorted(p.name for p in cache.iterdir()) == entries
+    assert np.array_equal(a.rgb, c.rgb) and np.array_equal(a.variance, c.variance)

@@ -11,26 +11,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _cornell import cornell_case
 
-from mcrender import termination
-from mcrender.estimators import path
-from mcrender.estimators.camera import through_camera
-from mcrender.scenes import mesh
 from mcrender.stats import harness
-from mcrender.types import Ray
 
 SIZE, SPP, LANES = 32, 8, 1024
 
 
 @pytest.fixture(scope="module")
 def setup():
-    loaded = mesh.load("cornell-box")
-    cam = loaded.camera.with_resolution(SIZE, SIZE)
-    est = through_camera(path.build(path.PathOptions(nee=True)), cam)
-    params = path.PathParams(termination.ThroughputRoulette(2, 0.95))
-    q = SIZE * SIZE
-    rays = Ray(np.zeros((q, 3), np.float32), np.zeros((q, 3), np.float32))
-    return est, loaded.scene, rays, params
+    return cornell_case(SIZE)
 
 
 def _run(setup, compact: bool, monkeypatch):

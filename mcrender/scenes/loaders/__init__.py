@@ -51,8 +51,10 @@ def reader_for(path: Path) -> Reader:
     Raises:
         SceneError: no reader for the suffix (the message lists those there are).
     """
-    table = readers()
     suffix = path.suffix.lower()
+    if suffix in _OWN:  # without importing trimesh (0.8 s) to list its formats
+        return _OWN[suffix]
+    table = readers()
     if suffix not in table:
         others = sorted(s for s in table if s not in _OWN)
         raise SceneError(

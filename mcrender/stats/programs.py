@@ -1,0 +1,336 @@
+"""A cache of traced chunk programs on disk: a warm start skips tracing and lowering.
+
+JAX's persistent compilation cache (:func:`mcrender.cli.compilation_cache`) is keyed
+by the *lowered* program, so a process that finds its programs there still traces
+and lowers every one of them first: about 1.4 s of a warm ``mcrender render
+cornell-box`` (three while-loops of the walk, one per tail-compaction width).  This
+module keeps, beside it, each chunk program as a serialized :mod:`jax.export`
+artifact (StableHLO in a flatbuffer, read by :func:`jax.export.deserialize`: data,
+never pickle), under a key computed *without* tracing:
+
+* what the program is made of: the kernel and its static arguments (an estimator's
+  functions, options and policies), the argument tree's node types and their
+  auxiliary data, every leaf's shape, dtype and weak type;
+* the code behind them: for each module that a function or type of those comes from,
+  a hash of every ``.py`` file of its top-level package (the whole of ``mcrender``,
+  a plugin's own package), or the version of JAX, NumPy and the standard library;
+* the JAX, jaxlib and Python versions, the backend and the configuration flags that
+  change how a function traces (x64, promotion rules, matmul precision, PRNG).
+
+Anything the key cannot describe by value (an object without fields, a function
+from ``python -c``) makes the program uncacheable: it is traced as without the
+cache.  A file that is truncated, altered (it carries the SHA-256 of its payload) or
+does not match the arguments is a miss, and is written again.
+
+A program is then always run through its export, ``jax.jit(exported.call)``, also on
+the run that writes it, so that a warm run computes the very program of a cold one;
+with the cache off the kernel is lowered directly, as before (the two give the same
+bits: ``tests/unit/test_cli.py``).  Only the single-device chunk programs of
+:mod:`mcrender.stats.harness` go through here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+import hashlib
+import os
+import sys
+import tempfile
+import types
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+__all__ = ["enable", "folder", "compile_program", "key_of", "Uncacheable"]
+
+#: Bumped whenever the key or the file layout changes.
+FORMAT = b"mcrender-program 1\n"
+_FOLDER: Path | None = None
+#: Packages known by their version instead of a hash of their sources.
+_VERSIONED = frozenset({"jax", "jaxlib", "numpy", "ml_dtypes", "scipy"})
+#: JAX flags that change what a function traces to.
+_FLAGS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_rank_promotion",
+          "jax_numpy_dtype_promotion", "jax_default_prng_impl",
+          "jax_threefry_partitionable", "jax_enable_checks", "jax_debug_nans",
+          "jax_debug_infs", "jax_dynamic_shapes")  # fmt: skip
+
+
+class Uncacheable(Exception):
+    """The key cannot describe an argument by value."""
+
+
+def enable(where: str | os.PathLike | None) -> None:
+    """Keep programs in the folder ``where`` (made if needed); None turns it off."""
+    global _FOLDER
+    if where is None:
+        _FOLDER = None
+        return
+    path = Path(where)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:  # only speed: no cache
+        path = None
+    _FOLDER = path
+
+
+def folder() -> Path | None:
+    """Where programs are kept, or None (off, the default)."""
+    return _FOLDER
+
+
+# --- the key -------------------------------------------------------------------------
+
+
+@functools.cache
+def _package_digest(top: str) -> str:
+    """What the code of the top-level package (or module) ``top`` is."""
+    if top in _VERSIONED:
+        module = sys.modules.get(top)
+        return f"{top}={getattr(module, '__version__', '?')}"
+    if top in sys.stdlib_module_names or top == "builtins":
+        return f"python={sys.version}"
+    module = sys.modules.get(top)
+    file = getattr(module, "__file__", None)
+    if not file:
+        raise Uncacheable(f"module {top!r} has no source file")
+    file = Path(file)
+    if file.name == "__init__.py":
+        files = sorted(file.parent.rglob("*.py"))
+        root = file.parent
+    else:
+        files, root = [file], file.parent
+    digest = hashlib.sha256(top.encode())
+    for path in files:
+        digest.update(str(path.relative_to(root)).encode() + b"\0")
+        digest.update(path.read_bytes() + b"\0")
+    return f"{top}#{digest.hexdigest()}"
+
+
+def _code(module: str | None) -> str:
+    if not module:
+        raise Uncacheable("an object of no module")
+    if module == "__main__":
+        raise Uncacheable("code defined in __main__")
+    return _package_digest(module.partition(".")[0])
+
+
+def _type(cls: type) -> tuple:
+    return ("type", cls.__module__, cls.__qualname__, _code(cls.__module__))
+
+
+def _value(obj: Any, depth: int = 0) -> Any:
+    """A description of ``obj`` by value (nested tuples of strings and numbers)."""
+    if depth > 64:
+        raise Uncacheable("too deep")
+    again = functools.partial(_value, depth=depth + 1)
+    if obj is None or isinstance(obj, (bool, int, float, complex, str, bytes)):
+        return (type(obj).__name__, repr(obj))
+    if isinstance(obj, enum.Enum):
+        return (_type(type(obj)), obj.name)
+    if isinstance(obj, type):
+        return _type(obj)
+    if isinstance(obj, (np.ndarray, np.generic)):
+        array = np.asarray(obj)
+        return ("array", str(array.dtype), array.shape,
+                hashlib.sha256(array.tobytes()).hexdigest())  # fmt: skip
+    if isinstance(obj, functools.partial):
+        keywords = tuple(sorted((k, again(v)) for k, v in obj.keywords.items()))
+        return ("partial", again(obj.func), tuple(map(again, obj.args)), keywords)
+    if isinstance(obj, types.FunctionType):
+        cells = tuple(again(c.cell_contents) for c in obj.__closure__ or ())
+        defaults = tuple(map(again, obj.__defaults__ or ()))
+        keywords = tuple(
+            sorted((k, again(v)) for k, v in (obj.__kwdefaults__ or {}).items())
+        )
+        return ("function", obj.__module__, obj.__qualname__, _code(obj.__module__),
+                cells, defaults, keywords)  # fmt: skip
+    if isinstance(obj, (types.BuiltinFunctionType, np.ufunc)):
+        return ("builtin", getattr(obj, "__module__", None) or "", obj.__name__,
+                _code(getattr(obj, "__module__", None) or "builtins"))  # fmt: skip
+    if isinstance(obj, jax.tree_util.PyTreeDef):
+        return _tree(obj, depth + 1)
+    if hasattr(obj, "_fields") and isinstance(obj, tuple):  # a NamedTuple
+        return (_type(type(obj)), tuple(map(again, obj)))
+    if isinstance(obj, (tuple, list)):
+        return (type(obj).__name__, tuple(map(again, obj)))
+    if isinstance(obj, (dict, types.MappingProxyType)):
+        return ("dict", tuple(sorted((repr(k), again(v)) for k, v in obj.items())))
+    if isinstance(obj, (set, frozenset)):
+        return ("set", tuple(sorted(repr(again(v)) for v in obj)))
+    if dataclasses.is_dataclass(obj):
+        fields = tuple(
+            (f.name, again(getattr(obj, f.name))) for f in dataclasses.fields(obj)
+        )
+        return (_type(type(obj)), fields)
+    if hasattr(obj, "shape") and hasattr(obj, "dtype"):  # a JAX array
+        return again(np.asarray(obj))
+    raise Uncacheable(f"cannot describe a {type(obj).__qualname__} by value")
+
+
+def _tree(treedef, depth: int = 0) -> Any:
+    """A tree structure by value: its nodes' types and auxiliary data."""
+    if treedef.num_nodes == 1 and treedef.num_leaves == 1:
+        return "*"
+    node = treedef.node_data()
+    if node is None:
+        return "*"
+    kind, aux = node
+    if kind is type(None):
+        return "None"
+    children = tuple(_tree(c, depth + 1) for c in treedef.children())
+    return (_type(kind) if kind not in (tuple, list, dict) else kind.__name__,
+            _value(aux, depth + 1), children)  # fmt: skip
+
+
+def _avals(leaves) -> tuple:
+    out = []
+    for x in leaves:
+        aval = jax.typeof(x) if not isinstance(x, jax.ShapeDtypeStruct) else x
+        out.append((tuple(aval.shape), str(aval.dtype), bool(aval.weak_type)))
+    return tuple(out)
+
+
+def key_of(kernel, static, dynamic) -> str:
+    """The file name of a program (hex SHA-256), or :class:`Uncacheable`."""
+    leaves, treedef = jax.tree.flatten(dynamic)
+    flags = tuple((name, repr(getattr(jax.config, name, None))) for name in _FLAGS)
+    described = (
+        FORMAT.decode(),
+        jax.__version__,
+        getattr(sys.modules.get("jaxlib"), "__version__", "?"),
+        sys.version,
+        jax.default_backend(),
+        flags,
+        _value(getattr(kernel, "__wrapped__", kernel)),
+        _value(tuple(static)),
+        _tree(treedef),
+        _avals(leaves),
+    )
+    return hashlib.sha256(repr(described).encode()).hexdigest()
+
+
+# --- the files -----------------------------------------------------------------------
+
+
+def _read(path: Path) -> bytes | None:
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    head = len(FORMAT)
+    if data[:head] != FORMAT or len(data) < head + 65:
+        return None
+    digest, payload = data[head : head + 64], data[head + 65 :]
+    if hashlib.sha256(payload).hexdigest().encode() != digest:
+        return None
+    return payload
+
+
+def _write(path: Path, payload: bytes) -> None:
+    data = FORMAT + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".program")
+        with os.fdopen(fd, "wb") as stream:
+            stream.write(data)
+        os.replace(tmp, path)
+    except OSError:  # only speed
+        try:
+            os.unlink(tmp)
+        except (OSError, UnboundLocalError):
+            pass
+
+
+# --- the programs --------------------------------------------------------------------
+
+
+class Program:
+    """A compiled chunk program called like the kernel's ``Compiled`` (``out_info``,
+    ``program(*dynamic)``), running the exported function on the flat leaves."""
+
+    def __init__(self, compiled, in_tree, out_tree, out_avals):
+        self._compiled = compiled
+        self._in_tree = in_tree
+        self._out_tree = out_tree
+        self.out_info = jax.tree.unflatten(out_tree, list(out_avals))
+
+    def __call__(self, *dynamic):
+        leaves, tree = jax.tree.flatten(dynamic)
+        if tree != self._in_tree:
+            raise TypeError(
+                f"arguments of another structure: {tree} != {self._in_tree}"
+            )
+        return jax.tree.unflatten(self._out_tree, self._compiled(*leaves))
+
+
+def _specs(leaves) -> list:
+    out = []
+    for x in leaves:
+        aval = jax.typeof(x) if not isinstance(x, jax.ShapeDtypeStruct) else x
+        out.append(
+            jax.ShapeDtypeStruct(aval.shape, aval.dtype, weak_type=aval.weak_type)
+        )
+    return out
+
+
+def compile_program(kernel, static, dynamic, options: dict, out_tree):
+    """``kernel`` with ``static`` compiled for ``dynamic`` through the cache; None
+    when the cache is off or cannot hold it (the caller lowers the kernel itself).
+
+    ``out_tree(dynamic)`` is the structure of the kernel's result, or None if only a
+    trace can tell (then :func:`jax.eval_shape` traces it, on a hit too)."""
+    where = _FOLDER
+    if where is None or jax.config.jax_disable_jit:
+        return None
+    try:
+        name = key_of(kernel, static, dynamic)
+    except Uncacheable:
+        return None
+    leaves, in_tree = jax.tree.flatten(dynamic)
+    specs = _specs(leaves)
+    path = where / f"{name}.program"
+    exported = None
+    payload = _read(path)
+    if payload is not None:
+        try:
+            exported = jax.export.deserialize(bytearray(payload))
+        except Exception:  # noqa: BLE001 - a damaged file is a miss
+            exported = None
+        if exported is not None and not _fits(exported, specs):
+            exported = None
+    tree = out_tree(dynamic) if out_tree is not None else None
+    if exported is None:
+        fn = getattr(kernel, "__wrapped__", kernel)
+
+        def flat(*xs):
+            out = fn(*static, *jax.tree.unflatten(in_tree, list(xs)))
+            return jax.tree.leaves(out)
+
+        try:
+            exported = jax.export.export(jax.jit(flat))(*specs)
+            payload = exported.serialize()
+        except Exception:  # noqa: BLE001 - what export cannot hold is traced as before
+            return None
+        _write(path, bytes(payload))
+    if tree is None:
+        shapes = jax.eval_shape(functools.partial(kernel, *static), *dynamic)
+        tree = jax.tree.structure(shapes)
+    if tree.num_leaves != len(exported.out_avals):
+        return None
+    compiled = jax.jit(exported.call).lower(*specs).compile(compiler_options=options)
+    out_avals = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
+                 for a in exported.out_avals]  # fmt: skip
+    return Program(compiled, in_tree, tree, out_avals)
+
+
+def _fits(exported, specs) -> bool:
+    avals = exported.in_avals
+    if len(avals) != len(specs) or exported.nr_devices != 1:
+        return False
+    if jax.default_backend() not in exported.platforms:
+        return False
+    return all(tuple(a.shape) == tuple(s.shape) and a.dtype == s.dtype
+               for a, s in zip(avals, specs, strict=True))  # fmt: skip
