@@ -32,3 +32,5 @@ class LazyModule:
 
 #: ``scipy.stats``, imported when first used.
 scipy_stats = LazyModule("scipy.stats")
+#: ``emcee``, imported when first used (it imports ``scipy.stats``).
+emcee = LazyModule("emcee")

@@ -1533,21 +1533,14 @@ def samples(
     """
     _check(n, record_depth)
     rays = _as_rays(rays)
-    return _samples(
-        estimator,
-        int(record_depth),
-        scene,
-        rays,
-        split_index(first_sample),
-        np.int32(n),
-        streams.stream_seed(_seed_word(seed), points, stream),
-        params,
-        int(n),
-    )
+    static = (estimator, int(record_depth), int(n))
+    seed = streams.stream_seed(_seed_word(seed), points, stream)
+    dynamic = (scene, rays, split_index(first_sample), np.int32(n), seed, params)
+    program, _ = _compiled(_SAMPLES, static, dynamic)
+    return program(*dynamic)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 8))
-def _samples(estimator, record_depth, scene, rays, first, _n, seed, params, n):
+def _samples(estimator, record_depth, n, scene, rays, first, _n, seed, params):
     def one(q, ray_o, ray_d, s):
         key = offset_key(seed, q.astype(jnp.uint32), first, s)
         return sample(estimator, key, scene, Ray(ray_o, ray_d), params, record_depth)
@@ -1556,6 +1549,12 @@ def _samples(estimator, record_depth, scene, rays, first, _n, seed, params, n):
     over = jax.vmap(per_query, in_axes=(0, 0, 0, None))
     q = jnp.arange(rays.origin.shape[0])
     return over(q, rays.origin, rays.direction, jnp.arange(n))
+
+
+_SAMPLES = jax.jit(_samples, static_argnums=(0, 1, 2))
+_OUT_TREES[_SAMPLES] = lambda dynamic: jax.tree.structure(
+    (0, types.EstimatorInfo(0, 0, 0, 0))
+)
 
 
 def _head(m: mom.Moments, n: int) -> mom.Moments:

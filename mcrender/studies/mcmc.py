@@ -70,11 +70,11 @@ from pathlib import Path
 
 import jax
 import numpy as np
-import scipy.stats
 
 import mcrender
 from mcrender import config as config_lib
 from mcrender import runner, schema, termination
+from mcrender._lazy import scipy_stats
 from mcrender.estimators import area, path
 from mcrender.estimators.chains import metropolis, pss
 from mcrender.io import plots, results
@@ -474,7 +474,7 @@ def _columns(row, k, cfg, cam, ref_pixels, ref_se) -> dict:
         ok = var > 0.0
         chi2 = float(np.sum((mine[ok] - ref_pixels[ok]) ** 2 / var[ok]))
         out["bias"] = float(np.mean(mine) - np.mean(ref_pixels))
-        out["p_value"] = float(scipy.stats.chi2.sf(chi2, int(ok.sum())))
+        out["p_value"] = float(scipy_stats.chi2.sf(chi2, int(ok.sum())))
         out["chi2_vs_path"] = chi2
         verdict = "agrees with path" if out["p_value"] > cfg.alpha else (
             "DIFFERS from path")  # fmt: skip

@@ -195,13 +195,13 @@ def test_one_extra_compiled_kernel_per_static_estimator_configuration(monkeypatc
         "q = [0.1, 0.2, 0.3, 0.5, 0.7]\n",
         "<test>",
     )
-    monkeypatch.setattr(harness, "_COMPILED", {})  # the chunk kernels: none yet
+    monkeypatch.setattr(harness, "_COMPILED", {})  # the compiled programs: none yet
     chunks = harness.trace_count()
-    tails = harness._samples._cache_size()  # jax.jit's cache of compiled programs
     rows = runner.run_experiment(cfg).rows
     assert len(rows) == 10 and all(r.tail_samples >= 999 for r in rows)
     assert harness.trace_count() - chunks == 2  # nee off / on
-    assert harness._samples._cache_size() - tails == 2  # one each for the tails
+    tails = [key for key in harness._COMPILED if key[0] is harness._SAMPLES]
+    assert len(tails) == 2  # one each for the tails
 
 
 def test_the_quickstart_verdicts_are_unchanged():

@@ -27,9 +27,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import emcee
 import numpy as np
 
+from mcrender._lazy import emcee
 from mcrender.stats import tests as stats_tests
 
 __all__ = [

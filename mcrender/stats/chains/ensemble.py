@@ -26,11 +26,11 @@ import functools
 import time
 from typing import Any, NamedTuple
 
-import emcee
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mcrender._lazy import emcee
 from mcrender.estimators.chains import pss
 from mcrender.sampling import streams
 from mcrender.stats.chains import diagnostics
