@@ -11,9 +11,12 @@ References:
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 __all__ = [
+    "cos_sin_turns",
     "sample_uniform_hemisphere",
     "uniform_hemisphere_pdf",
     "invert_uniform_hemisphere",
@@ -35,11 +38,55 @@ _TWO_PI = 2.0 * jnp.pi
 _INV_TWO_PI = 1.0 / (2.0 * jnp.pi)
 
 
+#: Taylor coefficients of sin a / a and cos a in a^2, to a^12: on |a| <= pi/4 the
+#: first term left out is below 2e-11 of the result (float32 rounds at 6e-8).
+_SIN = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(6))
+_COS = tuple((-1.0) ** k / math.factorial(2 * k) for k in range(7))
+
+
+def _horner(coefficients, x):
+    out = jnp.float32(coefficients[-1])
+    for c in coefficients[-2::-1]:
+        out = out * x + jnp.float32(c)
+    return out
+
+
+def cos_sin_turns(u):
+    """(cos 2 pi u, sin 2 pi u) of float32 ``u`` (any real; one turn per unit).
+
+    The reduction is exact: y = 4 (u - round(u)) counts quarter turns, q = round(y),
+    and r = y - q in [-1/2, 1/2] (both differences are exact in float32), so the
+    polynomials see a = r pi / 2 in [-pi/4, pi/4] and q picks the quadrant.  Errors
+    are those of float32 rounding (within 2.4e-7 of float64 sin and cos, tested).
+
+    Why not ``jnp.sin`` and ``jnp.cos``: XLA:CPU computes each with its own range
+    reduction for any argument.  In the furnace walk, which samples one azimuth per
+    bounce, this function makes the harness 1.3-1.4x faster (23-26 -> 33 M
+    vertices/s; ``benchmarks/README.md``, "Azimuths without jnp.sin and jnp.cos").
+    """
+    u = jnp.asarray(u, jnp.float32)
+    y = 4.0 * (u - jnp.round(u))
+    q = jnp.round(y)
+    a = (y - q) * jnp.float32(jnp.pi / 2)
+    a2 = a * a
+    s = a * _horner(_SIN, a2)
+    c = _horner(_COS, a2)
+    quadrant = q.astype(jnp.int32) & 3  # -2 .. 2 -> 2, 3, 0, 1, 2
+    cos = jnp.where(quadrant == 0, c, jnp.where(quadrant == 1, -s,
+                    jnp.where(quadrant == 2, -c, s)))  # fmt: skip
+    sin = jnp.where(quadrant == 0, s, jnp.where(quadrant == 1, c,
+                    jnp.where(quadrant == 2, -s, -c)))  # fmt: skip
+    # a division by a traced 1 (exact): XLA:CPU treats it as expensive, so it
+    # computes the polynomials once per lane instead of inside every consumer
+    one = jnp.where(jnp.isnan(u), jnp.float32(2.0), jnp.float32(1.0))
+    return cos / one, sin / one
+
+
 def _from_z_phi(z, u1):
     # Direction with cosine z and azimuth 2*pi*u1.
     r = jnp.sqrt(jnp.maximum(0.0, 1.0 - z * z))
-    phi = _TWO_PI * u1
-    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], axis=-1)
+    cos, sin = cos_sin_turns(u1)
+    return jnp.stack([r * cos, r * sin, z], axis=-1)
 
 
 def _azimuth_fraction(w):

@@ -331,3 +331,25 @@ def test_warps_batch_and_jit() -> None:
         eager = warp(u)
         assert eager.shape == (2, 3, 4, 3) and eager.dtype == jnp.float32
         np.testing.assert_allclose(jax.jit(warp)(u), eager, rtol=1e-6, atol=1e-7)
+
+
+def test_cos_sin_turns_is_float32_accurate_everywhere():
+    """Within 2.4e-7 (4 float32 ulps of 1) of float64 cos and sin: a fine grid of a
+    turn, the exact quarter points, and arguments far outside [0, 1)."""
+    import jax
+
+    from mcrender.sampling.warps import cos_sin_turns
+
+    grid = np.linspace(0.0, 1.0, 400_001, dtype=np.float32)
+    far = np.random.default_rng(5).uniform(-1e3, 1e3, 100_000).astype(np.float32)
+    quarters = np.arange(-8, 9, dtype=np.float32) / 4
+    u = np.concatenate([grid, far, quarters, np.float32([1 - 2**-24, 2**-30])])
+    cos, sin = jax.jit(cos_sin_turns)(u)
+    angle = 2 * np.pi * u.astype(np.float64)
+    assert np.abs(np.asarray(cos, np.float64) - np.cos(angle)).max() < 2.4e-7
+    assert np.abs(np.asarray(sin, np.float64) - np.sin(angle)).max() < 2.4e-7
+    n = len(quarters)
+    q = slice(len(grid) + len(far), len(grid) + len(far) + n)
+    np.testing.assert_array_equal(
+        np.abs(np.asarray(cos)[q]), np.abs(np.rint(np.cos(angle[q])))
+    )
