@@ -76,10 +76,22 @@ def cos_sin_turns(u):
                     jnp.where(quadrant == 2, -c, s)))  # fmt: skip
     sin = jnp.where(quadrant == 0, s, jnp.where(quadrant == 1, c,
                     jnp.where(quadrant == 2, -s, -c)))  # fmt: skip
-    # a division by a traced 1 (exact): XLA:CPU treats it as expensive, so it
-    # computes the polynomials once per lane instead of inside every consumer
-    one = jnp.where(jnp.isnan(u), jnp.float32(2.0), jnp.float32(1.0))
-    return cos / one, sin / one
+    return _once(cos), _once(sin)
+
+
+def _once(x):
+    """``x``, computed once per lane in XLA:CPU programs.
+
+    XLA:CPU fuses cheap element-wise producers into each consumer, so a value read
+    by several fusions is recomputed by each (the polynomials above, in every
+    component of a direction and of the next ray's origin: the Cornell box render
+    got slower than with ``jnp.cos``).  A division is not duplicated into several
+    consumers, and dividing by a traced 1 is exact.  (Not a general tool: applied
+    to the uniforms of :mod:`~mcrender.sampling.streams`, it made the Cornell box
+    1.6x slower, as every lane then computes all four uniforms of a block.)
+    """
+    one = jnp.where(jnp.isnan(x), jnp.float32(2.0), jnp.float32(1.0))
+    return x / one
 
 
 def _from_z_phi(z, u1):
