@@ -48,6 +48,7 @@ chunks, fills its other devices with idle chunks of no samples (the same program
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import contextvars
 import functools
@@ -483,7 +484,36 @@ _OUT_TREES = {
 }
 
 
-def _compiled(kernel, static, dynamic, device=None):
+class _Program:
+    """A compiled program, built on first use: ``out_info`` (its result's shapes) is
+    known at once, from the trace, and :func:`_compile_all` compiles several
+    programs at the same time."""
+
+    def __init__(self, out_info, build):
+        self.out_info = out_info
+        self.new = False
+        self._build = build
+        self._executable = None
+        self._lock = threading.Lock()
+
+    @property
+    def ready(self) -> bool:
+        return self._executable is not None
+
+    def compile(self):
+        with self._lock:
+            if self._executable is None:
+                self._executable = self._build()
+                self._build = None
+            return self._executable
+
+    def __call__(self, *args):
+        return self.compile()(*args)
+
+
+def _prepared(kernel, static, dynamic, device=None) -> _Program:
+    """``kernel`` traced (and lowered) for ``dynamic``, compiled later; one per
+    (kernel, static arguments, argument shapes, device) in a process."""
     leaves, treedef = jax.tree.flatten(dynamic)
     avals = tuple(
         (tuple(x.shape), jnp.dtype(x.dtype))
@@ -494,19 +524,51 @@ def _compiled(kernel, static, dynamic, device=None):
     key = (kernel, static, treedef, avals, device)
     hit = _COMPILED.get(key)
     if hit is not None:
-        return hit, 0.0
-    start = time.perf_counter()
+        return hit
     options = _CPU_OPTIONS if jax.default_backend() == "cpu" else {}
-    compiled = None
+    ready = None
     if kernel in _OUT_TREES:  # a single-device chunk program: through the disk cache
-        compiled = programs.compile_program(kernel, static, dynamic, options,
-                                            _OUT_TREES[kernel])  # fmt: skip
-    if compiled is None:
+        ready = programs.prepare(kernel, static, dynamic, options, _OUT_TREES[kernel])
+    if ready is None:
         lowered = kernel.lower(*static, *dynamic)
-        compiled = lowered.compile(compiler_options=options)
-    seconds = time.perf_counter() - start
-    _COMPILED[key] = compiled
-    return compiled, seconds
+        ready = (lowered.out_info,
+                 lambda: lowered.compile(compiler_options=options))  # fmt: skip
+    program = _COMPILED[key] = _Program(*ready)
+    program.new = True  # traced by this call: its caller counts the time
+    return program
+
+
+def _compile_all(todo) -> None:
+    """Compile the programs of ``todo`` not compiled yet, several at once: XLA
+    compiles (and loads from the persistent cache) outside the GIL, so on two cores
+    a chunk's six programs take about 15 % less time than one after the other
+    (``benchmarks/README.md``, "Start-up")."""
+    todo = [p for p in todo if not p.ready]
+    if len(todo) <= 1:
+        for p in todo:
+            p.compile()
+        return
+    workers = min(len(todo), max(_workers(), 2))
+    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+        for done in [pool.submit(p.compile) for p in todo]:
+            done.result()
+
+
+def _finish(start: float, todo) -> float:
+    """Compile ``todo`` (:func:`_compile_all`); the seconds since ``start`` if any
+    of them was traced or compiled since then, else 0 (all were in memory)."""
+    fresh = any(p.new or not p.ready for p in todo)
+    _compile_all(todo)
+    for p in todo:
+        p.new = False
+    return time.perf_counter() - start if fresh else 0.0
+
+
+def _compiled(kernel, static, dynamic, device=None):
+    """``kernel`` compiled for ``dynamic``, and the seconds it took (0 if it was)."""
+    start = time.perf_counter()
+    program = _prepared(kernel, static, dynamic, device)
+    return program, _finish(start, [program])
 
 
 def _widths(lanes: int, team: int) -> list[int]:
@@ -532,7 +594,7 @@ class _Chunk:
 
     def __init__(self, static, dynamic, device=None):
         estimator, record_depth, group, n_queries, team = static
-        self.compile_seconds = 0.0
+        start = time.perf_counter()
         self.device = device
         self.prologue = self._compile(_PROLOGUE, static, dynamic)
         carry = self.prologue.out_info
@@ -547,11 +609,11 @@ class _Chunk:
                 carry = self.narrows[-1].out_info
             args = (scene, first, valid, seed, params, np.int32(0), carry)
             self.loops.append(self._compile(_LOOP, loop_static, args))
+        self.compile_seconds = _finish(start, [self.prologue, *self.loops,
+                                               *self.narrows])  # fmt: skip
 
     def _compile(self, kernel, static, dynamic):
-        compiled, seconds = _compiled(kernel, static, dynamic, self.device)
-        self.compile_seconds += seconds
-        return compiled
+        return _prepared(kernel, static, dynamic, self.device)
 
     def __call__(self, dynamic):
         scene, _, _, _, first, valid, seed, params = dynamic
@@ -690,7 +752,7 @@ class _Group:
         scene, *_, seed, params = dynamic
         replicated = jax.sharding.NamedSharding(mesh, P())
         self.shared = jax.device_put((scene, seed, params), replicated)
-        self.compile_seconds = 0.0
+        start = time.perf_counter()
         chunk = self._stack([dynamic] * self.size)
         scene, seed, params = self.shared
         block, ids, nq, first, ns = chunk
@@ -713,13 +775,13 @@ class _Group:
             args = (scene, first, ns, seed, params, np.int32(0), carry)
             one = (None, dynamic[4], dynamic[5], None, None, None, one_carry)
             self.loops.append(self._compile(_loop, loop_static, args, one))
+        self.compile_seconds = _finish(start, [self.prologue, *self.loops,
+                                               *self.narrows])  # fmt: skip
 
     def _compile(self, fn, static, dynamic, one):
         kernel = _mesh_kernel(fn, len(static), self.devices)
         static = (*static, _scalars(fn, one))
-        compiled, seconds = _compiled(kernel, static, dynamic)
-        self.compile_seconds += seconds
-        return compiled
+        return _prepared(kernel, static, dynamic)
 
     def _stack(self, dynamics):
         """The per-chunk arguments of D chunks across the mesh (:func:`_own`), chunk

@@ -45,7 +45,7 @@ from typing import Any
 import jax
 import numpy as np
 
-__all__ = ["enable", "folder", "compile_program", "key_of", "Uncacheable"]
+__all__ = ["enable", "folder", "prepare", "key_of", "Uncacheable", "Program"]
 
 #: Bumped whenever the key or the file layout changes.
 FORMAT = b"mcrender-program 1\n"
@@ -276,10 +276,12 @@ def _specs(leaves) -> list:
     return out
 
 
-def compile_program(kernel, static, dynamic, options: dict, out_tree):
-    """``kernel`` with ``static`` compiled for ``dynamic`` through the cache; None
-    when the cache is off or cannot hold it (the caller lowers the kernel itself).
+def prepare(kernel, static, dynamic, options: dict, out_tree):
+    """``kernel`` with ``static`` for ``dynamic`` through the cache: (the shapes of
+    its result, a function that compiles it into a :class:`Program`); None when the
+    cache is off or cannot hold it (the caller lowers the kernel itself).
 
+    A hit reads the file; a miss traces the kernel now and writes the file.
     ``out_tree(dynamic)`` is the structure of the kernel's result, or None if only a
     trace can tell (then :func:`jax.eval_shape` traces it, on a hit too)."""
     where = _FOLDER
@@ -320,10 +322,15 @@ def compile_program(kernel, static, dynamic, options: dict, out_tree):
         tree = jax.tree.structure(shapes)
     if tree.num_leaves != len(exported.out_avals):
         return None
-    compiled = jax.jit(exported.call).lower(*specs).compile(compiler_options=options)
     out_avals = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
                  for a in exported.out_avals]  # fmt: skip
-    return Program(compiled, in_tree, tree, out_avals)
+
+    def build() -> Program:
+        call = jax.jit(exported.call).lower(*specs)
+        compiled = call.compile(compiler_options=options)
+        return Program(compiled, in_tree, tree, out_avals)
+
+    return jax.tree.unflatten(tree, out_avals), build
 
 
 def _fits(exported, specs) -> bool:
