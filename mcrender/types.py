@@ -121,7 +121,9 @@ class Estimator(NamedTuple):
     walk so that a harness can run it either one sample at a time (``vmap`` of a
     ``while_loop``, see :func:`mcrender.estimators.sample`) or with *path
     regeneration* (a lane whose walk ends starts the next sample), which keeps all
-    lanes busy.  Both layouts give the same value for the same address.
+    lanes busy.  Both layouts give the same value for the same address (to float32
+    rounding: XLA may contract a product and a sum into one FMA in one program and
+    not in another).
 
     ``init(key, scene, ray, params)`` is cheap (no ray is traced); each ``step`` traces
     the rays of one vertex.  ``options`` is the hashable build-time configuration.

@@ -38,10 +38,14 @@ _TWO_PI = 2.0 * jnp.pi
 _INV_TWO_PI = 1.0 / (2.0 * jnp.pi)
 
 
-#: Taylor coefficients of sin a / a and cos a in a^2, to a^12: on |a| <= pi/4 the
-#: first term left out is below 2e-11 of the result (float32 rounds at 6e-8).
-_SIN = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(6))
-_COS = tuple((-1.0) ** k / math.factorial(2 * k) for k in range(7))
+#: Taylor series of sin(r pi/2) / r and cos(r pi/2) in r^2, to r^12: on |r| <= 1/2
+#: the first term left out is below 2e-11 of the result (float32 rounds at 6e-8).
+#: In r rather than in a = r pi/2: a separate product by pi/2 was rounded
+#: differently in different programs (below).
+_SIN = tuple((-1.0) ** k * (math.pi / 2) ** (2 * k + 1) / math.factorial(2 * k + 1)
+             for k in range(6))  # fmt: skip
+_COS = tuple((-1.0) ** k * (math.pi / 2) ** (2 * k) / math.factorial(2 * k)
+             for k in range(7))  # fmt: skip
 
 
 def _horner(coefficients, x):
@@ -56,8 +60,11 @@ def cos_sin_turns(u):
 
     The reduction is exact: y = 4 (u - round(u)) counts quarter turns, q = round(y),
     and r = y - q in [-1/2, 1/2] (both differences are exact in float32), so the
-    polynomials see a = r pi / 2 in [-pi/4, pi/4] and q picks the quadrant.  Errors
-    are those of float32 rounding (within 2.4e-7 of float64 sin and cos, tested).
+    polynomials see the angle r pi / 2 in [-pi/4, pi/4] and q picks the quadrant.
+    Errors are those of float32 rounding (within 2.4e-7 of float64 sin and cos,
+    tested).  A vectorised program and a one-sample program give the same bits
+    (tested: a sample replays), which a product by pi / 2 before the polynomials
+    did not.
 
     Why not ``jnp.sin`` and ``jnp.cos``: XLA:CPU computes each with its own range
     reduction for any argument.  In the furnace walk, which samples one azimuth per
@@ -67,10 +74,10 @@ def cos_sin_turns(u):
     u = jnp.asarray(u, jnp.float32)
     y = 4.0 * (u - jnp.round(u))
     q = jnp.round(y)
-    a = (y - q) * jnp.float32(jnp.pi / 2)
-    a2 = a * a
-    s = a * _horner(_SIN, a2)
-    c = _horner(_COS, a2)
+    r = y - q
+    r2 = r * r
+    s = r * _horner(_SIN, r2)
+    c = _horner(_COS, r2)
     quadrant = q.astype(jnp.int32) & 3  # -2 .. 2 -> 2, 3, 0, 1, 2
     cos = jnp.where(quadrant == 0, c, jnp.where(quadrant == 1, -s,
                     jnp.where(quadrant == 2, -c, s)))  # fmt: skip

@@ -64,7 +64,10 @@ def test_samples_beyond_2_32_match_the_single_sample_form():
     for s in (0, 3, 4, 7):
         value, _ = sample(ESTIMATOR, streams.make_key(2, 0, first + s), SCENE, RAY,
                           PARAMS, 8)  # fmt: skip
-        np.testing.assert_array_equal(np.asarray(x[0, s]), np.asarray(value))
+        # the same address: the same path, to float32 rounding (XLA contracts a
+        # product and a sum into one FMA in one program and not in another); a
+        # wrong address (a carry lost at 2^32) differs by far more
+        np.testing.assert_allclose(np.asarray(x[0, s]), np.asarray(value), rtol=1e-6)
 
 
 def test_run_plans_3e9_samples_with_64_bit_offsets():
@@ -131,7 +134,7 @@ def test_to_toml_round_trips_nasty_strings():
 def test_written_config_reproduces_the_run(tmp_path):
     text = (
         'description = "tab\\there \\u0001 \\"quoted\\" \\\\ back"\nseed = 3\n'
-        "samples = 300\nrecord_depth = 2\n[scene]\ntype = \"furnace\"\nalbedo = 0.5\n"
+        'samples = 300\nrecord_depth = 2\n[scene]\ntype = "furnace"\nalbedo = 0.5\n'
         '[[estimators]]\ntermination = "roulette"\nq = 0.5\n'
     )
     cfg_path = tmp_path / "odd name!.toml"
