@@ -37,14 +37,13 @@ import functools
 import hashlib
 import os
 import sys
+import tempfile
 import types
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
-
-from mcrender.io.atomic import atomic_file
 
 __all__ = ["enable", "folder", "prepare", "key_of", "Uncacheable", "Program"]
 
@@ -234,10 +233,15 @@ def _read(path: Path) -> bytes | None:
 def _write(path: Path, payload: bytes) -> None:
     data = FORMAT + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
     try:
-        with atomic_file(path) as stream:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".program")
+        with os.fdopen(fd, "wb") as stream:
             stream.write(data)
+        os.replace(tmp, path)
     except OSError:  # only speed
-        pass
+        try:
+            os.unlink(tmp)
+        except (OSError, UnboundLocalError):
+            pass
 
 
 # --- the programs --------------------------------------------------------------------
