@@ -17,7 +17,18 @@ import numpy as np  # noqa: E402
 from mcrender.rows import Row  # noqa: E402
 
 __all__ = ["plt", "short_label", "shadow_threshold", "numbers", "save", "heat_map",
-           "p_value_histogram"]
+           "p_value_histogram", "stacked", "MAX_HEIGHT"]  # fmt: skip
+
+#: Tallest figure a study draws (inches): matplotlib refuses images of 2^16 pixels
+#: or more, 546 inches at the 120 dpi of the tallest figures.
+MAX_HEIGHT = 400.0
+
+
+def stacked(count: int, each: float) -> float:
+    """Height of a figure of ``count`` rows of panels ``each`` inches tall, at most
+    :data:`MAX_HEIGHT` (a config may have hundreds of scenes: thinner panels, not a
+    figure matplotlib cannot write)."""
+    return min(each * max(count, 1), MAX_HEIGHT)
 
 
 def short_label(row: Row) -> str:

@@ -20,6 +20,7 @@ top-level ``kind = NAME`` in the config) parses its config with :meth:`parse`.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import ClassVar
 
@@ -121,12 +122,25 @@ class Study:
             )  # fmt: skip
         title = schema.printable(cfg.description or cfg.name)
         partial = bool(result.metadata.get("partial"))
-        plotted = [] if partial else self.plots(result, folder, title)
+        plotted = [] if partial else self._figures(result, folder, title)
         written = ["config.toml", "results.json", "results.csv"]
         written += [p.name for p in plotted]
         if result.images:
             written.append(f"{len(result.images)} EXR images with PNG previews")
         return written
+
+    def _figures(self, result, folder: Path, title: str) -> list[Path]:
+        """:meth:`plots`, or none if a figure cannot be drawn: the data files are
+        already written by then, and a figure is never worth losing them for (a
+        warning names the study and the reason)."""
+        try:
+            return self.plots(result, folder, title)
+        except Exception as err:  # noqa: BLE001 - any failure of a plotting library
+            reason = schema.printable(f"{type(err).__name__}: {err}")[:300]
+            print(f"mcrender: warning: the {self.name} figures could not be drawn "
+                  f"({reason}); the results are written without them",
+                  file=sys.stderr)  # fmt: skip
+            return []
 
     def report(self, result) -> str:
         """What the command line prints: the table and the bias test's level."""

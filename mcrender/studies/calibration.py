@@ -470,7 +470,8 @@ def calibration_p_values(
     cols = min(3, len(shown))
     nrows = -(-len(shown) // cols)
     fig, axes = plt.subplots(
-        nrows, cols, figsize=(4.2 * cols, 2.9 * nrows), layout="constrained",
+        nrows, cols, figsize=(4.2 * cols, plots.stacked(nrows, 2.9)),
+        layout="constrained",
         squeeze=False,
     )  # fmt: skip
     bins = np.linspace(0.0, 1.0, 21)

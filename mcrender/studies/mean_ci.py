@@ -32,36 +32,66 @@ class NoPlot(Study):
     summary = "the table and result files only"
 
 
+#: Height of one row of the figure (inches) while the figure is at most
+#: :data:`MAX_HEIGHT` tall; beyond, the rows share that height.
+ROW_HEIGHT = 0.42
+#: Tallest figure (inches; 4,800 pixels at the 120 dpi it is written at): matplotlib
+#: refuses images of 2^16 pixels or more, which a sweep of 1,300 rows would ask for.
+MAX_HEIGHT = 40.0
+#: Most rows named on the y axis; with more, every k-th row is named.
+MAX_LABELS = 120
+
+
 def mean_ci(rows: list[Row], path: str | Path, title: str = "") -> None:
     """Mean ± confidence interval of each configuration against the exact value.
 
     One horizontal bar per row; the dashed line is the closed-form L, the hollow
     diamond the value a truncated estimator is expected to converge to (L + bias).
+    Any number of rows is drawn: the artists are one per kind of row, not one per
+    row, and past :data:`MAX_HEIGHT` the rows get thinner and only every k-th is
+    labelled (a sweep of thousands of q values takes seconds, not minutes).
     """
     rows = [r for r in rows if r.reference is not None]
     n = len(rows)
-    fig, ax = plt.subplots(figsize=(8.0, 1.2 + 0.42 * max(n, 1)), layout="constrained")
-    y = np.arange(n)[::-1]
-    for yi, row in zip(y, rows, strict=True):
-        biased = row.policy.truncation_depth is not None
-        colour = "tab:red" if row.reject else "tab:blue"
-        low, high = row.ci_low, row.ci_high
-        ax.errorbar(
-            row.mean, yi,
-            xerr=[[row.mean - low], [high - row.mean]],
-            fmt="o", color=colour, capsize=3, ms=5,
-            mfc=colour if row.reliable else "white",
-        )  # fmt: skip
-        if biased:
-            expected = row.reference + row.expected_bias
-            ax.plot(expected, yi, marker="D", mfc="none", color="0.3", ms=7)
+    height = min(1.2 + ROW_HEIGHT * max(n, 1), MAX_HEIGHT)
+    dense = n * ROW_HEIGHT > height - 1.2  # thinner rows than the default
+    fig, ax = plt.subplots(figsize=(8.0, height), layout="constrained")
+    y = np.arange(n, dtype=np.float64)[::-1]
+    mean = plots.numbers([r.mean for r in rows])
+    low = plots.numbers([r.ci_low for r in rows])  # None (no interval): NaN
+    high = plots.numbers([r.ci_high for r in rows])
+    reject = np.array([bool(r.reject) for r in rows], bool)
+    reliable = np.array([bool(r.reliable) for r in rows], bool)
+    ms = 5.0 if not dense else max(1.0, 5.0 * (height - 1.2) / (ROW_HEIGHT * n))
+    for colour, is_reject in (("tab:blue", False), ("tab:red", True)):
+        for filled in (True, False):
+            pick = (reject == is_reject) & (reliable == filled)
+            if not pick.any():
+                continue
+            ax.errorbar(
+                mean[pick], y[pick],
+                xerr=[mean[pick] - low[pick], high[pick] - mean[pick]],
+                fmt="o", color=colour, capsize=0 if dense else 3, ms=ms,
+                mfc=colour if filled else "white", lw=0.8 if dense else 1.5,
+            )  # fmt: skip
+    biased = [i for i, r in enumerate(rows) if r.policy.truncation_depth is not None]
+    if biased:
+        expected = [rows[i].reference + rows[i].expected_bias for i in biased]
+        ax.plot(expected, y[biased], ls="", marker="D", mfc="none", color="0.3",
+                ms=ms + 2)  # fmt: skip
     refs = sorted({round(r.reference, 12) for r in rows})
     for ref in refs:
         ax.axvline(ref, color="k", ls="--", lw=1)
-    ax.set_yticks(y, [plots.short_label(r) for r in rows], fontsize=8)
+    step = max(1, -(-n // MAX_LABELS))
+    ax.set_yticks(y[::step], [plots.short_label(r) for r in rows[::step]],
+                  fontsize=8 if step == 1 and not dense else 6)  # fmt: skip
+    ax.set_ylim(-0.7, n - 0.3)
     ax.set_xlabel("estimate of L (radiance, luminance)")
-    alpha = rows[0].alpha_per_row
-    ax.set_title(title or "mean ± CI per configuration")
+    alpha = rows[0].alpha_per_row if rows else None
+    label = title or "mean ± CI per configuration"
+    if step > 1:
+        label += f" ({n} rows, one in {step} named)"
+    ax.set_title(label)
     from matplotlib.lines import Line2D
 
     handles = [
@@ -77,7 +107,8 @@ def mean_ci(rows: list[Row], path: str | Path, title: str = "") -> None:
     ax.legend(
         handles=handles,
         fontsize=8,
-        loc="best",
+        # "best" tries every place against every artist: slow with many rows
+        loc="best" if n <= 60 else "upper right",
         title=f"intervals{note}",
         title_fontsize=8,
     )

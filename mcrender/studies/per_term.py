@@ -41,7 +41,7 @@ def per_term(
     fig, grid = plt.subplots(
         len(scenes),
         3,
-        figsize=(15.0, 4.2 * len(scenes)),
+        figsize=(15.0, plots.stacked(len(scenes), 4.2)),
         layout="constrained",
         squeeze=False,
     )

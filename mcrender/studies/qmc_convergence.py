@@ -375,7 +375,7 @@ def convergence_plot(records: list[dict], stem: Path, title: str) -> list[Path]:
     count = max(1, len(panels))
     cols = min(4, count)
     rows = -(-count // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.6 * rows),
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, plots.stacked(rows, 3.6)),
                              layout="constrained", squeeze=False)  # fmt: skip
     for ax, ((scene, config, term), group) in zip(
         axes.flat, panels.items(), strict=False

@@ -283,7 +283,7 @@ def variance_vs_q(
     fig, grid = plt.subplots(
         len(scenes),
         3,
-        figsize=(15.0, 4.3 * len(scenes)),
+        figsize=(15.0, plots.stacked(len(scenes), 4.3)),
         layout="constrained",
         squeeze=False,
     )
