@@ -20,17 +20,46 @@ random numbers (their outcomes are independent, and the suite's false-positive r
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import secrets
+import shutil
+import tempfile
 import zlib
 
 import jax
 import pytest
 
-# the command line's persistent compilation cache is off in tests (each test process
-# compiles afresh, as the timings and compile counts assume); test_cli tests it apart
+# the command line's caches are off in tests (test_cli and test_programs test them
+# apart, in folders of their own)
 os.environ.setdefault("MCRENDER_CACHE_DIR", "")
+
+
+def _suite_compilation_cache() -> None:
+    """One JAX persistent compilation cache for the whole run, in a temporary folder.
+
+    The suite compiles the same chunk programs again and again: every module clears
+    JAX's caches (``_release_compiled_programs``) and the two pytest-xdist workers
+    compile apart.  A program found in this folder is loaded, not compiled; an
+    executable loaded is the one compiled, so no result changes, and tracing (what
+    the compile-once tests count) happens as before.  The folder is made by the first
+    process (the xdist controller, whose environment the workers inherit) and
+    removed by it at exit.  Only ``jax.config`` is set, never
+    ``JAX_COMPILATION_CACHE_DIR``, so the ``mcrender`` subprocesses of the tests keep
+    their own settings.  ``MCRENDER_TEST_JAX_CACHE=""`` turns it off.
+    """
+    folder = os.environ.get("MCRENDER_TEST_JAX_CACHE")
+    if folder is None:
+        folder = tempfile.mkdtemp(prefix="mcrender-tests-jax-")
+        os.environ["MCRENDER_TEST_JAX_CACHE"] = folder
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    if folder:
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
+_suite_compilation_cache()
 
 jax.config.update("jax_enable_x64", False)
 jax.config.update("jax_numpy_rank_promotion", "raise")
