@@ -45,7 +45,7 @@ from mcrender.render import render
 from mcrender.rows import Row, Terms
 from mcrender.scenes import SceneError, analytic
 from mcrender.scenes import camera as camera_lib
-from mcrender.stats import harness, moments, tests
+from mcrender.stats import distributions, harness, moments, tests
 from mcrender.types import Ray
 
 __all__ = [
@@ -612,9 +612,7 @@ def _verdict(entry, test, expected, diag) -> str:
 def _detectable_bias(est, alpha: float, power: float = 0.8) -> float:
     """Smallest |bias| the t-test detects with probability ``power`` at level alpha:
     (z_{1-alpha/2} + z_power) x standard error (normal approximation)."""
-    from scipy.stats import norm
-
-    z = norm.isf(alpha / 2.0) + norm.ppf(power)
+    z = distributions.norm_isf(alpha / 2.0) + distributions.norm_ppf(power)
     return float(z * moments.stderr(est))
 
 

@@ -17,8 +17,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from mcrender._lazy import scipy_stats as _st
-
+from . import distributions as _dist
 from .moments import (
     Moments,
     excess_kurtosis,
@@ -195,8 +194,8 @@ def mean_test(
     dof = n - 1
     with np.errstate(divide="ignore", invalid="ignore"):
         t = diff / se
-        p = 2.0 * _st.t.sf(np.abs(t), np.where(dof > 0, dof, np.nan))
-        half = _st.t.isf(alpha / 2.0, np.where(dof > 0, dof, np.nan)) * se
+        p = 2.0 * _dist.t_sf(np.abs(t), np.where(dof > 0, dof, np.nan))
+        half = _dist.t_isf(alpha / 2.0, np.where(dof > 0, dof, np.nan)) * se
     close = np.abs(diff) <= atol + rtol * np.abs(ref)
     t = np.where(exact, np.where(close, 0.0, np.copysign(np.inf, diff)), t)
     p = np.where(exact, np.where(close, 1.0, 0.0), p)
@@ -257,8 +256,8 @@ def welch_test(
         dof = np.where(dof > 0, dof, np.nan)
         diff = a.mean - b.mean
         t = diff / se
-        p = 2.0 * _st.t.sf(np.abs(t), dof)
-        half = _st.t.isf(alpha / 2.0, dof) * se
+        p = 2.0 * _dist.t_sf(np.abs(t), dof)
+        half = _dist.t_isf(alpha / 2.0, dof) * se
     exact = (
         (a.count >= 2)
         & (b.count >= 2)
@@ -484,7 +483,7 @@ def diagnose(
             )
     if fat.any():
         i = _where_worst(-index, fat) if batch else ()
-        z = _st.norm.isf((1.0 - _check_alpha(tail_index_level)) / 2.0)
+        z = _dist.norm_isf((1.0 - _check_alpha(tail_index_level)) / 2.0)
         what = (
             "the variance is infinite"
             if index[i] + z * se_index[i] < 2.0
@@ -818,7 +817,7 @@ def chi2_gof(observed, expected, min_expected: float = 5.0) -> Chi2Result:
         )
     stat = float(np.sum(terms))
     dof = max(obs.size - 1, 1)
-    return Chi2Result(stat, dof, float(_st.chi2.sf(stat, dof)), int(small.sum()))
+    return Chi2Result(stat, dof, float(_dist.chi2_sf(stat, dof)), int(small.sum()))
 
 
 def heavier_than(tail: TailIndex, threshold: float = 4.0, level: float = 0.95):
@@ -827,7 +826,7 @@ def heavier_than(tail: TailIndex, threshold: float = 4.0, level: float = 0.95):
     the tail is not a lattice (where Hill's estimator means nothing).  With
     ``threshold = 4`` the fourth moment is infinite, so a t-test is unreliable; with 2,
     the variance.  The rule of :func:`diagnose` and of ``mcrender calibrate``."""
-    z = _st.norm.isf((1.0 - _check_alpha(level)) / 2.0)
+    z = _dist.norm_isf((1.0 - _check_alpha(level)) / 2.0)
     index = np.asarray(tail.index, np.float64)
     with np.errstate(invalid="ignore"):
         upper = index + z * np.asarray(tail.stderr, np.float64)
