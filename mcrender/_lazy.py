@@ -1,8 +1,10 @@
 """A module imported on first use.
 
-``scipy.stats`` takes about 0.6 s to import, more than a warm ``mcrender render`` of
-a small image spends on anything but the render; the commands that need it (tests,
-calibration, plots of p-values) pay for it when they use it, the others never.
+``scipy.stats`` takes 0.6-1.2 s to import, more than a warm ``mcrender render`` of
+a small image spends on anything but the render; what needs it (Kolmogorov-Smirnov
+tests of calibrations and image comparisons, the calibration's power, the MCMC
+study, the variance fit) pays for it when used, the rest never (the bias tests of
+``mcrender run`` use :mod:`mcrender.stats.distributions`).
 """
 
 from __future__ import annotations

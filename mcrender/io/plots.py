@@ -24,11 +24,11 @@ __all__ = ["plt", "short_label", "shadow_threshold", "numbers", "save", "heat_ma
 MAX_HEIGHT = 400.0
 
 
-def stacked(count: int, each: float) -> float:
-    """Height of a figure of ``count`` rows of panels ``each`` inches tall, at most
-    :data:`MAX_HEIGHT` (a config may have hundreds of scenes: thinner panels, not a
-    figure matplotlib cannot write)."""
-    return min(each * max(count, 1), MAX_HEIGHT)
+def stacked(count: int, each: float, limit: float = MAX_HEIGHT) -> float:
+    """Height of ``count`` rows (of panels, of bars) ``each`` inches tall, at most
+    ``limit`` (a config may have hundreds of scenes or thousands of rows: thinner
+    rows, not a figure matplotlib cannot write)."""
+    return min(each * max(count, 1), limit)
 
 
 def short_label(row: Row) -> str:

@@ -194,8 +194,8 @@ def mean_test(
     dof = n - 1
     with np.errstate(divide="ignore", invalid="ignore"):
         t = diff / se
-        p = 2.0 * _dist.t_sf(np.abs(t), np.where(dof > 0, dof, np.nan))
-        half = _dist.t_isf(alpha / 2.0, np.where(dof > 0, dof, np.nan)) * se
+        p = 2.0 * _dist.t_sf(np.abs(t), dof)  # dof <= 0: NaN (no test)
+        half = _dist.t_isf(alpha / 2.0, dof) * se
     close = np.abs(diff) <= atol + rtol * np.abs(ref)
     t = np.where(exact, np.where(close, 0.0, np.copysign(np.inf, diff)), t)
     p = np.where(exact, np.where(close, 1.0, 0.0), p)
@@ -253,7 +253,6 @@ def welch_test(
         se2 = qa + qb
         se = np.sqrt(se2)
         dof = se2 * se2 / (qa * qa / (a.count - 1.0) + qb * qb / (b.count - 1.0))
-        dof = np.where(dof > 0, dof, np.nan)
         diff = a.mean - b.mean
         t = diff / se
         p = 2.0 * _dist.t_sf(np.abs(t), dof)

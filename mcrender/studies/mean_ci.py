@@ -53,8 +53,9 @@ def mean_ci(rows: list[Row], path: str | Path, title: str = "") -> None:
     """
     rows = [r for r in rows if r.reference is not None]
     n = len(rows)
-    height = min(1.2 + ROW_HEIGHT * max(n, 1), MAX_HEIGHT)
-    dense = n * ROW_HEIGHT > height - 1.2  # thinner rows than the default
+    rows_height = plots.stacked(n, ROW_HEIGHT, limit=MAX_HEIGHT - 1.2)
+    height = 1.2 + rows_height
+    dense = n * ROW_HEIGHT > rows_height  # thinner rows than the default
     fig, ax = plt.subplots(figsize=(8.0, height), layout="constrained")
     y = np.arange(n, dtype=np.float64)[::-1]
     mean = plots.numbers([r.mean for r in rows])
@@ -62,7 +63,7 @@ def mean_ci(rows: list[Row], path: str | Path, title: str = "") -> None:
     high = plots.numbers([r.ci_high for r in rows])
     reject = np.array([bool(r.reject) for r in rows], bool)
     reliable = np.array([bool(r.reliable) for r in rows], bool)
-    ms = 5.0 if not dense else max(1.0, 5.0 * (height - 1.2) / (ROW_HEIGHT * n))
+    ms = 5.0 if not dense else max(1.0, 5.0 * rows_height / (ROW_HEIGHT * n))
     for colour, is_reject in (("tab:blue", False), ("tab:red", True)):
         for filled in (True, False):
             pick = (reject == is_reject) & (reliable == filled)
