@@ -57,7 +57,7 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
         jnp.zeros((), jnp.int32),
     )
     _, per_bounce, _, rays, length, by_rr, vertices = jax.lax.while_loop(
-        cond, body, carry
+        cond, body, _varying(carry, key)
     )
     # bounces: the last step's depth, or (a walk that says how many vertices each
     # step adds, a split walk) all its branches' vertices but one, as in the harness
@@ -67,6 +67,22 @@ def sample(estimator: Estimator, key, scene, ray: Ray, params, max_depth: int = 
         per_bounce=per_bounce, path_length=length, terminated_by_rr=by_rr, rays=rays
     )
     return sum_rows(per_bounce), info
+
+
+def _varying(tree, key):
+    """``tree``, to the bit, as values that vary with the sample's address.
+
+    Under ``vmap`` every leaf comes out batched.  A walk's end depends on its key,
+    so JAX's batching rule for ``while_loop`` batches every carry in the end anyway;
+    but it finds that out by batching the whole body again for each carry that
+    starts unbatched (zeros, a throughput of one) and turns batched, most of the
+    time a test spends tracing :func:`mcrender.stats.harness.samples`.
+    ``select(p, x, x)`` is ``x`` (XLA folds it away).
+    """
+    p = (key.query == key.query) & (key.sample == key.sample)
+    return jax.tree.map(
+        lambda x: jax.lax.select(jnp.broadcast_to(p, jnp.shape(x)), x, x), tree
+    )
 
 
 def sum_rows(per_bounce):

@@ -1607,10 +1607,14 @@ def _samples(estimator, record_depth, n, scene, rays, first, _n, seed, params):
         key = offset_key(seed, q.astype(jnp.uint32), first, s)
         return sample(estimator, key, scene, Ray(ray_o, ray_d), params, record_depth)
 
-    per_query = jax.vmap(one, in_axes=(None, None, None, 0))
-    over = jax.vmap(per_query, in_axes=(0, 0, 0, None))
-    q = jnp.arange(rays.origin.shape[0])
-    return over(q, rays.origin, rays.direction, jnp.arange(n))
+    # one vmap over the (query, sample) pairs, not one per axis: batching a while
+    # loop re-traces its body until the batched carries settle, and nested vmaps
+    # repeat that at each level (most of a compile's time)
+    queries = rays.origin.shape[0]
+    q = jnp.repeat(jnp.arange(queries), n)
+    s = jnp.tile(jnp.arange(n), queries)
+    out = jax.vmap(one)(q, rays.origin[q], rays.direction[q], s)
+    return jax.tree.map(lambda x: x.reshape(queries, n, *x.shape[1:]), out)
 
 
 _SAMPLES = jax.jit(_samples, static_argnums=(0, 1, 2))

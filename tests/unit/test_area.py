@@ -92,7 +92,7 @@ def test_queries_see_the_cap_and_away_from_it() -> None:
 
 
 def test_sample_shapes_and_dtypes_under_vmap() -> None:
-    """harness.samples is estimators.sample under jit(vmap(vmap)) (queries × samples):
+    """harness.samples is estimators.sample under jit(vmap) over (query, sample) pairs:
     shapes and dtypes of the estimate and of every EstimatorInfo field; the same
     addresses give the same bits; another seed gives other values."""
     params = _params()
