@@ -19,6 +19,9 @@ from pathlib import Path
 
 __all__ = ["main"]
 
+#: An error of the system (a file system that refuses a write, ...): outputs are
+#: replaced atomically, so what was there before is intact.
+EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 #: ``--time-limit`` stopped the run: the checkpoint holds it, ``--resume`` goes on.
 EXIT_INCOMPLETE = 3
@@ -972,6 +975,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mcrender: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as err:  # the file system refused what no check foresaw
+        where = f"{err.filename}: " if err.filename else ""
+        reason = _printable(where + (err.strerror or str(err)))
+        print(f"mcrender: error: {reason}", file=sys.stderr)
+        return EXIT_FAILED
     finally:
         _leave(sys.exc_info()[0] is None)
         if previous is not None:

@@ -303,7 +303,11 @@ def mesh_table(c: Checker, table: dict, key: str) -> SceneConfig:
         # a relative path is relative to the config file, not to the working directory
         base = Path(c.source).parent if not c.source.startswith("<") else Path.cwd()
         candidate = Path(spec) if Path(spec).is_absolute() else base / spec
-        if not candidate.exists():
+        try:
+            found = candidate.exists()
+        except OSError as err:  # a name too long for the file system, ...
+            c.fail(f"{key}.path", f"{spec!r} cannot be read ({err.strerror})")
+        if not found:
             known = ", ".join(mesh.builtin_scenes())
             c.fail(
                 f"{key}.path",

@@ -121,6 +121,17 @@ def _check_parent(target: Path, what: str) -> None:
         )
 
 
+@contextlib.contextmanager
+def _file_system_errors(what: str, target) -> Iterator[None]:
+    """An error of the file system itself while checking ``target`` (a name too long
+    for it, a folder that cannot be searched) as an :class:`OutputError`."""
+    try:
+        yield
+    except OSError as err:
+        reason = err.strerror or str(err)
+        raise OutputError(f"{what} {target}: cannot be used ({reason})") from None
+
+
 def check_output_dir(target: str | os.PathLike, what: str = "output folder") -> Path:
     """Refuse, before any work, an output folder that cannot be written or must not be
     replaced; return it made absolute.
@@ -131,6 +142,11 @@ def check_output_dir(target: str | os.PathLike, what: str = "output folder") -> 
     Raises:
         OutputError: one line naming the path and the reason.
     """
+    with _file_system_errors(what, target):
+        return _check_output_dir(target, what)
+
+
+def _check_output_dir(target, what: str) -> Path:
     path = _absolute(target)
     if path == path.parent:
         raise OutputError(f"{what} {target}: cannot replace the root folder")
@@ -164,6 +180,11 @@ def check_output_file(target: str | os.PathLike, what: str = "output file") -> P
     """Refuse, before any work, an output file path that cannot be written: a folder
     or a symbolic link in its place, a file where a folder of its path should be, no
     permission.  Missing folders are fine (the caller creates them when writing)."""
+    with _file_system_errors(what, target):
+        return _check_output_file(target, what)
+
+
+def _check_output_file(target, what: str) -> Path:
     path = _absolute(target)
     if path.is_symlink() or (path.exists() and not path.is_file()):
         raise OutputError(f"{what} {target}: exists and is not a regular file")

@@ -398,9 +398,13 @@ def _stack(part: dict[str, Any], prefix: str, path: Path) -> np.ndarray:
 
 
 def _check_exr_file(path: Path) -> None:
-    if not path.exists():
+    try:
+        found, regular = path.exists(), path.is_file()
+    except OSError as err:  # a name too long for the file system, ...
+        raise ImageError(f"{path}: cannot be read ({err.strerror})") from None
+    if not found:
         raise ImageError(f"{path}: no such file")
-    if not path.is_file():
+    if not regular:
         raise ImageError(f"{path}: not a regular file")
     try:
         with open(path, "rb") as f:

@@ -241,7 +241,11 @@ def load(
             )  # fmt: skip
     else:
         path = Path(path_or_name).expanduser()
-        if not path.exists():
+        try:
+            found = path.exists()
+        except OSError as err:  # a name too long for the file system, ...
+            raise SceneError(f"{path}: cannot be read ({err.strerror})") from None
+        if not found:
             hint = ""
             if (
                 isinstance(path_or_name, str)

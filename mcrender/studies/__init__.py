@@ -93,7 +93,8 @@ def load(spec: str | Path | None = None):
     ``quickstart``); ConfigError names the file on any problem."""
     spec = "quickstart" if spec is None else str(spec)
     path = Path(spec)
-    if path.suffix != ".toml" and not path.exists() and spec in embedded_configs():
+    # the name first: a path too long for the file system makes exists() raise
+    if path.suffix != ".toml" and spec in embedded_configs() and not path.exists():
         text = resources.files("mcrender") / "data" / "configs" / f"{spec}.toml"
         return loads(text.read_text(encoding="utf-8"), f"<embedded {spec}>")
     return loads(config_lib.read_text(path), str(path))

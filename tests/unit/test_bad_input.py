@@ -8,6 +8,7 @@ Cases are data (``CASES`` below): add one as a (name, argv builder, culprit) ent
 
 from __future__ import annotations
 
+import errno
 import os
 import subprocess
 import sys
@@ -114,6 +115,11 @@ RUN_CONFIGS = {
     "NUL byte": ("name = 'x'\x00", "invalid TOML"),
     "unknown key": (_furnace() + "rm = true\n", "rm"),
     "albedo inf": (_furnace().replace("albedo = 0.5", "albedo = inf"), "albedo"),
+    "mesh path too long for the file system": (
+        'seed = 1\nsamples = 4\n[scene]\ntype = "mesh"\npath = "' + "x" * 300
+        + '.obj"\n[[estimators]]\nnee = true\n',
+        "scene.path",
+    ),
 }
 
 
@@ -167,6 +173,7 @@ def _out_cases(root: Path) -> dict:
     cases["symbolic link"] = (link, "symbolic link")
     cases["below a file"] = (a_file / "sub", "is not a folder")
     cases["root"] = (Path("/"), "root")
+    cases["name too long"] = (root / ("x" * 300), "cannot be used")
     return cases
 
 
@@ -178,6 +185,7 @@ OUT_CASES = [
     "symbolic link",
     "below a file",
     "root",
+    "name too long",
 ]
 
 
@@ -301,6 +309,16 @@ RENDER_CASES = {
     "output below a file": (["-o", "{root}/notes.txt/image.exr"], "is not a folder"),
     "preview is a folder": (["-o", "{root}/pv.exr"], "preview"),
     "missing scene": (["--scene-placeholder", "{root}/nothing.obj"], "nothing.obj"),
+    # a name past the file system's 255 bytes: stat() itself fails (ENAMETOOLONG)
+    "output name too long": (["-o", "{root}/" + "x" * 300 + ".exr"], "cannot be used"),
+    "output folder name too long": (
+        ["-o", "{root}/" + "x" * 300 + "/image.exr"],
+        "cannot be used",
+    ),
+    "scene name too long": (
+        ["--scene-placeholder", "{root}/" + "x" * 300 + ".obj"],
+        "cannot be read",
+    ),
 }
 
 
@@ -404,12 +422,13 @@ def _compare_files(root: Path) -> dict:
         "alpha zero": ([good, good, "--alpha", "0"], "--alpha"),
         "block zero": ([good, good, "--block", "0"], "--block"),
         "block larger than the image": ([good, good, "--block", "99"], "block"),
+        "name too long": ([good, root / ("x" * 300 + ".exr")], "cannot be read"),
     }
 
 
 COMPARE_FILES = ["mismatched sizes", "not an EXR", "empty file", "truncated",
                  "missing file", "a folder", "alpha nan", "alpha zero", "block zero",
-                 "block larger than the image"]  # fmt: skip
+                 "block larger than the image", "name too long"]  # fmt: skip
 
 
 @pytest.mark.parametrize("case", COMPARE_FILES)
@@ -417,6 +436,24 @@ def test_compare_refuses_bad_files(tmp_path, capsys, case):
     args, culprit = _compare_files(tmp_path)[case]
     assert_refused(["compare", *args, "-o", tmp_path / "cmp"], culprit, tmp_path,
                    capsys)  # fmt: skip
+
+
+def test_an_error_of_the_file_system_is_one_line(tmp_path, capsys, monkeypatch):
+    # what no check foresees (a disk that fails a read, ...): exit 1, one line
+    # naming the file, no traceback, nothing written
+    img = tmp_path / "a.exr"
+    exr.write_exr(img, np.ones((4, 4, 3)), stderr=np.full((4, 4, 3), 0.1))
+
+    def failing(path, *args, **kwargs):
+        raise OSError(errno.EIO, "Input/output error", str(path))
+
+    monkeypatch.setattr(exr, "read_exr", failing)
+    before = _snapshot(tmp_path)
+    code = _main(["compare", str(img), str(img), "-o", str(tmp_path / "cmp")])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, lines
+    assert "a.exr: Input/output error" in lines[0] and "Traceback" not in lines[0]
+    assert _snapshot(tmp_path) == before
 
 
 # --- replacing outputs, stale temporaries, signals ---------------------------------
