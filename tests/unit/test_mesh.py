@@ -801,6 +801,17 @@ def test_obj_material_library_outside_the_folder_is_refused(tmp_path):
             mesh.load(path)
 
 
+def test_a_referenced_name_too_long_for_the_file_system_is_not_found(tmp_path):
+    # Path.is_file() raises on ENAMETOOLONG (Python 3.11): the loaders say "not found"
+    long = "x" * 300
+    path = _write(tmp_path, "scene.obj", OBJ.replace("scene.mtl", long + ".mtl"))
+    with pytest.raises(SceneError, match=_named(path) + ": line 1: .* not found"):
+        mesh.load(path)
+    gltf = _write(tmp_path, "scene.gltf", json.dumps(_gltf_doc(long + ".bin")))
+    with pytest.raises(SceneError, match=_named(gltf) + ": buffer 0 file .* missing"):
+        mesh.load(gltf)
+
+
 # --- hostile files: one SceneError line naming the file ----------------------------
 
 _GARBAGE = np.random.default_rng(7).integers(0, 256, 4096, dtype=np.uint8).tobytes()

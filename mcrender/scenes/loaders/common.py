@@ -29,6 +29,15 @@ MAX_FILE_BYTES = 256 * 2**20
 MAX_VERTICES = 3 * MAX_TRIANGLES
 
 
+def is_file(path: Path) -> bool:
+    """Whether ``path`` is a regular file; False for a name the file system cannot
+    even look up (too long, ...), where :meth:`Path.is_file` raises."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def read_bytes(path: Path) -> bytes:
     """The bytes of a regular file of at most :data:`MAX_FILE_BYTES`.
 

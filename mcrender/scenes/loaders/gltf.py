@@ -23,7 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from mcrender.scenes.base import SceneError
-from mcrender.scenes.loaders.common import MAX_VERTICES, local_file, read_bytes
+from mcrender.scenes.loaders.common import (
+    MAX_VERTICES,
+    is_file,
+    local_file,
+    read_bytes,
+)
 from mcrender.scenes.tables import (
     MAX_TRIANGLES,
     MeshData,
@@ -142,7 +147,7 @@ def _gltf_buffers(doc: dict, binary: bytes | None, path: Path) -> list[bytes]:
                 data = base64.b64decode(buf["uri"].split(",", 1)[1])
             except (IndexError, ValueError):
                 raise SceneError(f"{path}: buffer {i} has a bad data URI") from None
-        elif target.is_file():
+        elif is_file(target):
             data = read_bytes(target)
         else:
             raise SceneError(

@@ -17,7 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from mcrender.scenes.base import SceneError
-from mcrender.scenes.loaders.common import MAX_VERTICES, local_file, read_text
+from mcrender.scenes.loaders.common import (
+    MAX_VERTICES,
+    is_file,
+    local_file,
+    read_text,
+)
 from mcrender.scenes.tables import (
     MAX_TRIANGLES,
     MeshData,
@@ -214,11 +219,11 @@ def read(path: Path, notes: list[str]) -> MeshData:
         candidate = local_file(path, spec, where, uri=False)
         files = (
             [candidate]
-            if candidate.is_file()
+            if is_file(candidate)
             else [local_file(path, s, where, uri=False) for s in spec.split()]
         )
         for f in files:
-            if not f.is_file():
+            if not is_file(f):
                 raise SceneError(
                     f"{path}: line {number}: material library {f} not found"
                 )
