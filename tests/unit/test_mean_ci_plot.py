@@ -1,15 +1,13 @@
 """The mean-CI figure of ``mcrender run`` at any number of rows.
 
 A sweep is one traced argument, so a config may list thousands of q values and run
-them all in minutes; the figure must then be drawn in seconds and within the
-2^16-pixel limit of matplotlib's images (one row a row, it asked for 252,000 pixels
-at 5,000 rows and failed after the run).  Rows are made from a parsed config: no
+them all in minutes; the figure must then be drawn with a few artists, not one a row
+(3,000 rows took minutes), and within the 2^16-pixel limit of matplotlib's images
+(one row a row, it asked for 252,000 pixels at 5,000 rows and failed after the run).  Rows are made from a parsed config: no
 estimator runs here.
 """
 
 from __future__ import annotations
-
-import time
 
 import _jobs
 import numpy as np
@@ -59,36 +57,43 @@ def test_any_number_of_rows_is_drawn_within_the_image_limits(tmp_path, n):
     rows = _rows(n)
     assert len(rows) == n + 1  # the q sweep and one fixed-depth row
     path = tmp_path / "mean_ci.png"
-    start = time.perf_counter()
-    mean_ci.mean_ci(rows, path, title="sweep")
-    seconds = time.perf_counter() - start
+    fig = _drawn(lambda: mean_ci.mean_ci(rows, path, title="sweep"))
     width, height = _png_size(path)
     assert width == 960
     expected = min(1.2 + mean_ci.ROW_HEIGHT * (n + 1), mean_ci.MAX_HEIGHT) * 120
     assert abs(height - expected) <= 2
     assert height < 2**16
-    # one artist per kind of row: 3,000 rows drew in minutes one by one
-    assert seconds < 30.0, seconds
+    # a few artists per kind of row (rejected or not, reliable or not), not one a
+    # row: 3,000 rows drew in minutes one by one
+    artists = sum(len(ax.get_children()) for ax in fig.axes)
+    assert artists < 60, artists
 
 
-def test_many_rows_name_every_kth_row(tmp_path):
+def _drawn(draw):
+    """The figure that ``draw()`` saved."""
     import matplotlib.pyplot as plt
 
-    rows = _rows(3000)
-    captured = {}
+    captured = []
     real = plt.Figure.savefig
 
     def keep(fig, *args, **kwargs):
-        captured["labels"] = [t.get_text() for t in fig.axes[0].get_yticklabels()]
-        captured["title"] = fig.axes[0].get_title()
+        captured.append(fig)
         return real(fig, *args, **kwargs)
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(plt.Figure, "savefig", keep)
-        mean_ci.mean_ci(rows, tmp_path / "mean_ci.png", title="sweep")
+        draw()
+    assert len(captured) == 1
+    return captured[0]
+
+
+def test_many_rows_name_every_kth_row(tmp_path):
+    rows = _rows(3000)
+    fig = _drawn(lambda: mean_ci.mean_ci(rows, tmp_path / "mean_ci.png", title="s"))
+    labels = [t.get_text() for t in fig.axes[0].get_yticklabels()]
     step = -(-len(rows) // mean_ci.MAX_LABELS)
-    assert len(captured["labels"]) == len(rows[::step]) <= mean_ci.MAX_LABELS
-    assert f"one in {step} named" in captured["title"]
+    assert len(labels) == len(rows[::step]) <= mean_ci.MAX_LABELS
+    assert f"one in {step} named" in fig.axes[0].get_title()
 
 
 def test_a_figure_that_fails_costs_the_figure_only(tmp_path, capsys, monkeypatch):
