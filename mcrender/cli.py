@@ -937,6 +937,18 @@ def _on_sigterm(signum, frame):
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; return the exit status (2: bad input, nothing done)."""
+    status = _main(argv)
+    if argv is None:  # the program itself, about to exit
+        # Python's last garbage collection at exit walks every object JAX made
+        # (about 0.1 s of a 2.5 s warm render, benchmarks/README.md); frozen, they
+        # are skipped, and memory is given back by the exit anyway
+        import gc
+
+        gc.freeze()
+    return status
+
+
+def _main(argv: list[str] | None) -> int:
     from mcrender.config import ConfigError
     from mcrender.io.checkpoint import CheckpointError
     from mcrender.io.exr import ImageError
