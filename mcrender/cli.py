@@ -937,6 +937,10 @@ def _on_sigterm(signum, frame):
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; return the exit status (2: bad input, nothing done)."""
+    if argv is None:  # the program itself: a warning is one line, as an error is
+        import warnings
+
+        warnings.showwarning = _show_warning
     status = _main(argv)
     if argv is None:  # the program itself, about to exit
         # Python's last garbage collection at exit walks every object JAX made
@@ -946,6 +950,16 @@ def main(argv: list[str] | None = None) -> int:
 
         gc.freeze()
     return status
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """``mcrender: warning: MESSAGE`` on one line, not Python's file, line and source
+    line (a scene's dropped degenerate triangles, ...)."""
+    text = _printable(str(message)).replace("\n", " ")
+    try:
+        print(f"mcrender: warning: {text}", file=sys.stderr if file is None else file)
+    except OSError:  # as Python's own: a warning never fails the command
+        pass
 
 
 def _main(argv: list[str] | None) -> int:

@@ -332,3 +332,28 @@ def test_the_persistent_compilation_cache_serves_a_second_run(tmp_path) -> None:
     c = exr.read_exr(render("third", {**env, "MCRENDER_CACHE_DIR": ""}))
     assert sorted(p.name for p in cache.iterdir()) == entries
     assert np.array_equal(a.rgb, c.rgb) and np.array_equal(a.variance, c.variance)
+
+
+def test_a_warning_of_the_program_is_one_line(tmp_path) -> None:
+    """``mcrender`` prints a warning as ``mcrender: warning: ...`` on one line, not
+    Python's file, line number and source line: a scene with a degenerate triangle
+    (dropped, a warning) and no camera (refused, exit 2), before any compile."""
+    import subprocess
+    import sys
+
+    (tmp_path / "scene.mtl").write_text("newmtl white\nKd 0.5 0.5 0.5\n")
+    (tmp_path / "scene.obj").write_text(
+        "mtllib scene.mtl\nusemtl white\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\n"
+        "f 1 2 3\nf 1 2 4\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-m", "mcrender.cli", "render", str(tmp_path / "scene.obj"),
+         "--spp", "1", "-o", str(tmp_path / "image.exr")],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2, done.stderr
+    assert len(lines) == 2, done.stderr
+    assert lines[0].startswith("mcrender: warning: ") and "degenerate" in lines[0]
+    assert lines[1].startswith("mcrender: error: ") and "camera" in lines[1]
+    assert not (tmp_path / "image.exr").exists()

@@ -3,8 +3,8 @@
 A sweep is one traced argument, so a config may list thousands of q values and run
 them all in minutes; the figure must then be drawn with a few artists, not one a row
 (3,000 rows took minutes), and within the 2^16-pixel limit of matplotlib's images
-(one row a row, it asked for 252,000 pixels at 5,000 rows and failed after the run).  Rows are made from a parsed config: no
-estimator runs here.
+(one row a row, it asked for 252,000 pixels at 5,000 rows and failed after the run).
+Rows are made from a parsed config: no estimator runs here.
 """
 
 from __future__ import annotations
