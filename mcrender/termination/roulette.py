@@ -47,7 +47,10 @@ def _check_open_unit(value, name: str) -> None:
         return
     f32 = np.float32(arr) if np.isfinite(arr) else np.float32(np.nan)
     if arr.dtype == bool or not (0.0 < f32 < 1.0):
-        raise ValueError(f"{name} must lie in (0, 1), got {value!r}")
+        rounded = ""
+        if arr.dtype != bool and np.isfinite(arr) and 0.0 < arr < 1.0:
+            rounded = f" (in float32, the precision of the walk, it is {float(f32):g})"
+        raise ValueError(f"{name} must lie in (0, 1), got {value!r}{rounded}")
 
 
 def RussianRoulette(q, start_depth=0) -> base.Termination:  # noqa: N802

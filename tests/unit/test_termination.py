@@ -225,6 +225,14 @@ def test_bad_parameters_raise(make) -> None:
         make()
 
 
+@pytest.mark.parametrize("q, rounded", [(1e-300, "0"), (0.9999999999, "1")])
+def test_a_q_inside_the_interval_that_rounds_out_of_it_says_so(q, rounded) -> None:
+    # in (0, 1) as a float64, not in the float32 the walk runs in: the message
+    # must not read "must lie in (0, 1), got 1e-300" alone
+    with pytest.raises(ValueError, match=rf"in float32.* it is {rounded}\)"):
+        T.RussianRoulette(q)
+
+
 def test_bad_concrete_array_parameters_raise() -> None:
     """Only traced values (inside jit) cannot be checked: concrete NumPy scalars and
     concrete JAX arrays, as a sweep over np.linspace or a config produces them, must be
