@@ -163,6 +163,20 @@ def _integer(low: int, high: int | None = None):
 
 _positive_int = _integer(1)
 _seed = _integer(0, 2**32)
+#: ``--processes`` starts that many Python processes with JAX here (each a few
+#: hundred MB): more than a few per core only share the cores, and a slip of the
+#: keyboard (100000) would start a hundred thousand.
+MAX_LOCAL_PROCESSES = max(8, 4 * (os.cpu_count() or 1))
+
+
+def _local_processes(text: str) -> int:
+    value = _positive_int(text)
+    if value > MAX_LOCAL_PROCESSES:
+        raise argparse.ArgumentTypeError(
+            f"must be <= {MAX_LOCAL_PROCESSES} (4 a core on this machine, 8 at "
+            f"least: more workers than that only share the cores), got {value}"
+        )
+    return value
 
 
 def _limited(check, what: str):
@@ -225,7 +239,7 @@ def _add_job_flags(parser) -> None:
     ``calibrate``): the results are the same bits whatever the processes."""
     group = parser.add_argument_group("processes, checkpoint and time limit")
     group.add_argument(
-        "--processes", type=_positive_int, default=1, metavar="N",
+        "--processes", type=_local_processes, default=1, metavar="N",
         help="run as N worker processes on this machine (loopback)",
     )  # fmt: skip
     group.add_argument(

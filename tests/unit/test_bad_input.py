@@ -224,6 +224,12 @@ FLAG_CASES = {
     "samples beyond 2**53": (["--samples", str(2**53 + 1)], "--samples"),
     "seed negative": (["--seed", "-1"], "--seed"),
     "seed too large": (["--seed", str(2**32)], "--seed"),
+    # each worker is a Python process with JAX: 100000 of them would swamp the host
+    "processes beyond the bound": (
+        ["--processes", str(cli.MAX_LOCAL_PROCESSES + 1)],
+        "--processes",
+    ),
+    "processes zero": (["--processes", "0"], "--processes"),
 }
 
 
