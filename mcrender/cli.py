@@ -169,6 +169,18 @@ _seed = _integer(0, 2**32)
 MAX_LOCAL_PROCESSES = max(8, 4 * (os.cpu_count() or 1))
 
 
+def _coordinator(text: str) -> str:
+    """``HOST:PORT`` of process 0 of a multi-host job (an IPv6 host in brackets)."""
+    host, colon, port = text.rpartition(":")
+    if not colon or not host or host in ("[]",):
+        raise argparse.ArgumentTypeError(f"must be HOST:PORT, got {text!r}")
+    if not (port.isascii() and port.isdigit()) or not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(
+            f"the port must be an integer in [1, 65535], got {port!r} in {text!r}"
+        )
+    return text
+
+
 def _local_processes(text: str) -> int:
     value = _positive_int(text)
     if value > MAX_LOCAL_PROCESSES:
@@ -243,7 +255,7 @@ def _add_job_flags(parser) -> None:
         help="run as N worker processes on this machine (loopback)",
     )  # fmt: skip
     group.add_argument(
-        "--coordinator", default=None, metavar="HOST:PORT",
+        "--coordinator", type=_coordinator, default=None, metavar="HOST:PORT",
         help="join a multi-host job: the address of process 0 (with "
         "--num-processes and --process-id)",
     )  # fmt: skip

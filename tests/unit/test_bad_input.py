@@ -230,6 +230,18 @@ FLAG_CASES = {
         "--processes",
     ),
     "processes zero": (["--processes", "0"], "--processes"),
+    "coordinator without a port": (
+        ["--coordinator", "bogus", "--num-processes", "2", "--process-id", "0"],
+        "--coordinator",
+    ),
+    "coordinator port out of range": (
+        ["--coordinator", "h:99999", "--num-processes", "2", "--process-id", "0"],
+        "--coordinator",
+    ),
+    "coordinator port not a number": (
+        ["--coordinator", "h:\u00b2", "--num-processes", "2", "--process-id", "0"],
+        "--coordinator",
+    ),
 }
 
 
