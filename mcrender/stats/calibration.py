@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mcrender import limits
 from mcrender._lazy import scipy_stats as _st
 from mcrender.stats import harness, tests
 from mcrender.stats import moments as mom
@@ -221,6 +222,17 @@ def check_arguments(replications: int, samples: int, alpha: float) -> list[str]:
         raise ValueError(f"--samples must be an integer >= 2, got {samples}")
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"--alpha must lie in (0, 1), got {alpha:g}")
+    # a fixed-depth row runs its replications as this many queries each (the power
+    # grid's blocks); like the pixels of an image, each holds its statistics
+    blocks = 2 ** (POWER_POINTS - 1)
+    need = limits.image_bytes(replications * blocks, 1)
+    have = limits.available_memory()
+    if have is not None and need > have:
+        raise ValueError(
+            f"--replications: {replications} replications need about "
+            f"{need / 2**30:.1f} GiB of memory ({blocks} queries each for a "
+            f"fixed-depth row), more than the {have / 2**30:.1f} GiB available"
+        )
     warnings = []
     if replications < DEFAULT_REPLICATIONS:
         warnings.append(

@@ -116,6 +116,8 @@ def test_calibrate_cli_writes_files(tmp_path, capsys) -> None:
         (["--samples", "1"], "must be >= 2"),
         (["--alpha", "0"], "--alpha must lie in (0, 1)"),
         (["--alpha", "2"], "--alpha must lie in (0, 1)"),
+        # 10^11 replications: 6.4e12 queries, refused before numpy fails to allocate
+        (["--replications", str(10**11)], "GiB of memory"),
     ],
 )
 def test_calibrate_bad_arguments_exit_2(tmp_path, capsys, argv, message) -> None:
