@@ -172,7 +172,7 @@ MAX_LOCAL_PROCESSES = max(8, 4 * (os.cpu_count() or 1))
 def _coordinator(text: str) -> str:
     """``HOST:PORT`` of process 0 of a multi-host job (an IPv6 host in brackets)."""
     host, colon, port = text.rpartition(":")
-    if not colon or not host or host in ("[]",):
+    if not colon or not host or host == "[]":
         raise argparse.ArgumentTypeError(f"must be HOST:PORT, got {text!r}")
     if not (port.isascii() and port.isdigit()) or not 1 <= int(port) <= 65535:
         raise argparse.ArgumentTypeError(
@@ -963,18 +963,18 @@ def _on_sigterm(signum, frame):
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; return the exit status (2: bad input, nothing done)."""
-    if argv is None:  # the program itself: a warning is one line, as an error is
-        import warnings
+    if argv is not None:  # a caller in this process (the tests, a script)
+        return _main(argv)
+    # the program itself: a warning is one line, as an error is
+    import gc
+    import warnings
 
-        warnings.showwarning = _show_warning
-    status = _main(argv)
-    if argv is None:  # the program itself, about to exit
-        # Python's last garbage collection at exit walks every object JAX made
-        # (about 0.1 s of a 2.5 s warm render, benchmarks/README.md); frozen, they
-        # are skipped, and memory is given back by the exit anyway
-        import gc
-
-        gc.freeze()
+    warnings.showwarning = _show_warning
+    status = _main(None)
+    # about to exit: Python's last garbage collection walks every object JAX made
+    # (0.1-0.2 s of a 2.5 s warm render, benchmarks/README.md); frozen, they are
+    # skipped, and the exit gives the memory back anyway
+    gc.freeze()
     return status
 
 

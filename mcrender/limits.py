@@ -29,6 +29,7 @@ __all__ = [
     "image_bytes",
     "available_memory",
     "check_image",
+    "check_memory",
 ]
 
 #: Largest path depth (fixed-depth N, roulette start depth N0).  A furnace path of
@@ -154,17 +155,27 @@ def check_image(width, height, name: str, record_depth: int = 1) -> None:
     for value in (width, height):
         if not _is_int(value) or value < 1:
             raise ValueError(f"{name}: the resolution must be integers >= 1")
-    need = image_bytes(width, height, record_depth)
-    have = available_memory()
-    if have is not None and need > have:
-        raise ValueError(
-            f"{name}: a {width}x{height} image needs about {_gib(need)} of memory, "
-            f"more than the {_gib(have)} available"
-        )
+    check_memory(image_bytes(width, height, record_depth),
+                 f"{name}: a {width}x{height} image needs")  # fmt: skip
     if width * height > MAX_PIXELS:
         raise ValueError(
             f"{name}: {width}x{height} has {width * height} pixels, more than the "
             f"{MAX_PIXELS} an image can address"
+        )
+
+
+def check_memory(need: int, what_needs: str) -> None:
+    """Refuse work that needs more than :func:`available_memory` bytes.
+
+    Raises:
+        ValueError: ``"{what_needs} about N GiB of memory, more than the M GiB
+            available"``, e.g. ``what_needs = "its pixels need"``.
+    """
+    have = available_memory()
+    if have is not None and need > have:
+        raise ValueError(
+            f"{what_needs} about {_gib(need)} of memory, more than the {_gib(have)} "
+            "available"
         )
 
 

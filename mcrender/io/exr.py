@@ -435,12 +435,10 @@ def _check_pixel_memory(path: Path) -> None:
         raise
     except Exception as e:  # OpenEXR raises RuntimeError; be robust to others
         raise ImageError(f"{path}: cannot be read as OpenEXR ({e})") from e
-    have = limits.available_memory()
-    if have is not None and need > have:
-        raise ImageError(
-            f"{path}: its pixels need about {need / 2**30:.1f} GiB of memory, more "
-            f"than the {have / 2**30:.1f} GiB available"
-        )
+    try:
+        limits.check_memory(need, f"{path}: its pixels need")
+    except ValueError as err:
+        raise ImageError(str(err)) from None
 
 
 def read_exr(path: str | os.PathLike, *, layer: str | None = None) -> ExrImage:

@@ -225,14 +225,11 @@ def check_arguments(replications: int, samples: int, alpha: float) -> list[str]:
     # a fixed-depth row runs its replications as this many queries each (the power
     # grid's blocks); like the pixels of an image, each holds its statistics
     blocks = 2 ** (POWER_POINTS - 1)
-    need = limits.image_bytes(replications * blocks, 1)
-    have = limits.available_memory()
-    if have is not None and need > have:
-        raise ValueError(
-            f"--replications: {replications} replications need about "
-            f"{need / 2**30:.1f} GiB of memory ({blocks} queries each for a "
-            f"fixed-depth row), more than the {have / 2**30:.1f} GiB available"
-        )
+    limits.check_memory(
+        limits.image_bytes(replications * blocks, 1),
+        f"--replications: {replications} replications ({blocks} queries each for a "
+        "fixed-depth row) need",
+    )
     warnings = []
     if replications < DEFAULT_REPLICATIONS:
         warnings.append(
