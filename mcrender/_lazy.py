@@ -5,28 +5,61 @@ a small image spends on anything but the render; what needs it (Kolmogorov-Smirn
 tests of calibrations and image comparisons, the calibration's power, the MCMC
 study, the variance fit) pays for it when used, the rest never (the bias tests of
 ``mcrender run`` use :mod:`mcrender.stats.distributions`).
+
+``matplotlib.pyplot`` (0.4-0.6 s, :data:`mcrender.io.plots.plt`) is needed only when
+a study draws its figures, at the end of a run: :meth:`LazyModule.prefetch` imports
+it on a thread while the run computes (XLA executes outside the GIL).
 """
 
 from __future__ import annotations
 
 import importlib
+import threading
+from collections.abc import Callable
 from types import ModuleType
 
 
 class LazyModule:
-    """Stands for the module ``name``; imports it at the first attribute read."""
+    """Stands for the module ``name``; imports it at the first attribute read
+    (after calling ``setup``, if given, once)."""
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, setup: Callable[[], None] | None = None):
         self._name = name
+        self._setup = setup
         self._module: ModuleType | None = None
+        self._lock = threading.Lock()
+
+    def _load(self) -> ModuleType:
+        with self._lock:
+            if self._module is None:
+                if self._setup is not None:
+                    self._setup()
+                self._module = importlib.import_module(self._name)
+            return self._module
 
     def __getattr__(self, attribute: str):
         if attribute.startswith("__"):
             raise AttributeError(attribute)
         module = self._module
         if module is None:
-            module = self._module = importlib.import_module(self._name)
+            module = self._load()
         return getattr(module, attribute)
+
+    def prefetch(self) -> None:
+        """Import the module on a thread now; a first use waits for it.  An import
+        that fails there is left for the first use to raise.  (Not a daemon thread:
+        a process that ends early waits for the import rather than stopping it
+        half-way, which could leave the interpreter's shutdown a lock held.)"""
+        if self._module is not None:
+            return
+
+        def load():
+            try:
+                self._load()
+            except Exception:  # noqa: BLE001 - the first use raises it again
+                pass
+
+        threading.Thread(target=load, name=f"import {self._name}").start()
 
     def __repr__(self) -> str:
         return f"<lazy module {self._name!r}>"

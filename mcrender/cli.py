@@ -718,12 +718,13 @@ def _run(args) -> int:
     from tqdm import tqdm
 
     from mcrender import config, studies
-    from mcrender.io import results
+    from mcrender.io import plots, results
 
     cfg = studies.load(args.config).with_overrides(args.samples, args.seed)
     study = studies.build(cfg)
     out_dir = args.out if args.out is not None else Path("runs") / cfg.name
     results.check_output_dir(out_dir, "output folder")  # before any work
+    plots.plt.prefetch()  # for the figures, while the study computes
     job = _Job(args, "run", out_dir, config.to_toml(cfg.raw), cfg.seed, partial=True)
     with (
         tqdm(
@@ -811,7 +812,7 @@ def _calibrate(args) -> int:
     from tqdm import tqdm
 
     from mcrender import config, studies
-    from mcrender.io import results
+    from mcrender.io import plots, results
     from mcrender.studies import calibration
 
     cfg = studies.load(args.config)
@@ -823,6 +824,7 @@ def _calibrate(args) -> int:
         raise _BadInput(str(err)) from None
     out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
     results.check_output_dir(out_dir, "output folder")  # before any work
+    plots.plt.prefetch()
     for warning in warnings:
         print(f"mcrender: warning: {warning}", file=sys.stderr)
     study = calibration.Calibration(
@@ -858,6 +860,7 @@ def _compare(args) -> int:
     if not 0.0 < args.alpha < 1.0:
         raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
     results.check_output_dir(args.out, "--out")  # before any work
+    plots.plt.prefetch()  # for the p-value map, while the images are read
     a = exr.read_exr(args.image)
     b = exr.read_exr(args.reference)
     if a.stderr is None:

@@ -1,4 +1,5 @@
-"""Figures shared by the studies (matplotlib, Agg backend: no display needed).
+"""Figures shared by the studies (matplotlib, Agg backend: no display needed;
+imported on first use, :data:`plt`).
 
 Each study draws its own plots (:mod:`mcrender.studies`); this module holds what
 several of them, and the image commands, use.
@@ -8,16 +9,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mcrender.rows import Row  # noqa: E402
+from mcrender._lazy import LazyModule
+from mcrender.rows import Row
 
 __all__ = ["plt", "short_label", "shadow_threshold", "numbers", "save", "heat_map",
            "p_value_histogram", "stacked", "MAX_HEIGHT"]  # fmt: skip
+
+
+def _agg() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display is needed, none is looked for
+
+
+#: ``matplotlib.pyplot`` with the Agg backend, imported when first used (0.4-0.6 s:
+#: commands that draw call ``plt.prefetch()`` before they compute).
+plt = LazyModule("matplotlib.pyplot", setup=_agg)
 
 #: Tallest figure a study draws (inches): matplotlib refuses images of 2^16 pixels
 #: or more, 546 inches at the 120 dpi of the tallest figures.
