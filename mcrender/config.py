@@ -521,7 +521,9 @@ def from_raw(raw: dict, source: str = "<config>") -> ExperimentConfig:
         if s.is_mesh:
             continue
         o = [query.origin[i] - s.center[i] for i in range(3)]
-        if math.fsum(x * x for x in o) >= s.radius**2:
+        # products, not ``**``: a radius of 1e308 squares to inf (refused below, as
+        # not representable in float32), where ``**`` raised OverflowError
+        if math.fsum(x * x for x in o) >= s.radius * s.radius:
             c.fail("query.origin", "must lie strictly inside the sphere")
     cfg = ExperimentConfig(
         name=name,

@@ -115,6 +115,9 @@ RUN_CONFIGS = {
     "NUL byte": ("name = 'x'\x00", "invalid TOML"),
     "unknown key": (_furnace() + "rm = true\n", "rm"),
     "albedo inf": (_furnace().replace("albedo = 0.5", "albedo = inf"), "albedo"),
+    "radius whose square overflows": (
+        _furnace().replace("albedo = 0.5", "albedo = 0.5\nradius = 1e308"), "radius"
+    ),
     "mesh path too long for the file system": (
         'seed = 1\nsamples = 4\n[scene]\ntype = "mesh"\npath = "' + "x" * 300
         + '.obj"\n[[estimators]]\nnee = true\n',
