@@ -998,7 +998,7 @@ def _main(argv: list[str] | None) -> int:
     from mcrender.io.results import OutputError
     from mcrender.plugins import PluginError
     from mcrender.scenes import SceneError
-    from mcrender.stats.harness import CheckpointMismatch
+    from mcrender.stats.harness import CheckpointMismatch, RunTooLarge
 
     commands = {"run": _run, "render": _render, "test": _test, "compare": _compare,
                 "calibrate": _calibrate, "plugins": _plugins}  # fmt: skip
@@ -1017,7 +1017,8 @@ def _main(argv: list[str] | None) -> int:
         _join(args)
         return commands[args.command](args)
     except (_BadInput, ConfigError, SceneError, ImageError, OutputError,
-            PluginError, CheckpointError, CheckpointMismatch) as err:  # fmt: skip
+            PluginError, CheckpointError, CheckpointMismatch,
+            RunTooLarge) as err:  # fmt: skip
         print(f"mcrender: error: {_printable(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except _Incomplete as err:

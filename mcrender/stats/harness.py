@@ -878,6 +878,14 @@ def grid(
     return qb, sc, group, team
 
 
+def _points_word(n: int) -> int:
+    """``n`` as the uint32 ``points`` word of a stream seed: 0 ("unknown", no
+    stratification over the samples) for a run of 2**32 samples or more, which a
+    uint32 cannot hold (a run may take up to 2**53; ``np.uint32(n)`` raised
+    OverflowError)."""
+    return int(n) if int(n) < 2**32 else 0
+
+
 def _check(n: int, record_depth: int) -> None:
     if int(n) != n or n < 1:
         raise ValueError(f"the number of samples must be an integer >= 1, got {n}")
@@ -927,6 +935,30 @@ class Stopped(Exception):
 
 class CheckpointMismatch(ValueError):
     """The stored state is not that of this run (another config, seed or plan)."""
+
+
+class RunTooLarge(ValueError):
+    """A run whose chunk plan alone cannot fit in memory (refused before its work)."""
+
+
+#: Host memory the plan of one chunk takes (its task tuple, kernel arguments and
+#: bookkeeping in :func:`_execute`): measured, about 2.9 KB a chunk (a run of 2**40
+#: samples of one query plans 2**20 chunks in 3 GB).
+TASK_BYTES = 3 * 2**10
+
+
+def _check_plan(n_tasks: int, n: int, n_queries: int) -> None:
+    """Refuse a run whose list of chunks would exhaust memory: ``--samples 2**53``
+    (accepted as a count) planned 2**33 chunks, growing without end instead of
+    starting (a hang, then the out-of-memory killer)."""
+    try:
+        limits.check_memory(
+            n_tasks * TASK_BYTES,
+            f"samples: {n} samples of {n_queries} quer{'y' if n_queries == 1 else 'ies'}"
+            f" make {n_tasks:,} chunks, whose plan needs",
+        )
+    except ValueError as err:
+        raise RunTooLarge(str(err)) from None
 
 
 class Session:
@@ -1273,10 +1305,11 @@ def run(
             stream=stream,
         )  # fmt: skip
     _check(n, record_depth)
-    seed = streams.stream_seed(_seed_word(seed), n, stream)
+    seed = streams.stream_seed(_seed_word(seed), _points_word(n), stream)
     rays = _as_rays(rays)
     n_queries = rays.origin.shape[0]
     qb, sc, group, team = plan = grid(n_queries, n, chunk, lanes)
+    _check_plan(-(-n_queries // qb) * -(-n // sc), n, n_queries)
     sess = _SESSION.get()
     if sess.stopped is not None:  # a previous call was stopped: nothing more runs
         raise sess.stopped

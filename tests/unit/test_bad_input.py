@@ -137,6 +137,22 @@ def test_run_refuses_bad_config(tmp_path, capsys, case, monkeypatch):
     assert_refused(["run", cfg, "-q"], culprit, tmp_path, capsys)
 
 
+@pytest.mark.parametrize("command", [
+    ["run", "--samples", str(limits.MAX_SAMPLES)],
+    ["render", "cornell-box", "--spp", str(limits.MAX_SAMPLES), "--width", "4",
+     "--height", "4"],
+])  # fmt: skip
+def test_sample_count_whose_plan_cannot_fit_is_refused(tmp_path, capsys, monkeypatch,
+                                                       command):
+    """--samples 2**53 (a valid count) planned 2**33 chunks: memory grew for ever (a
+    hang), after an OverflowError for any count >= 2**32 had been fixed."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(limits, "available_memory", lambda: 8 * 2**30)
+    out = ["-o", tmp_path / "out"] if command[0] == "run" else ["--output",
+                                                                tmp_path / "x.exr"]
+    assert_refused([*command, *out, "-q"], "samples", tmp_path, capsys)
+
+
 def test_name_that_is_a_folder_is_never_deleted(tmp_path, capsys, monkeypatch):
     """The reported data loss: name = "/some/dir" replaced that folder, exit 0."""
     victim = tmp_path / "some" / "dir"

@@ -87,6 +87,20 @@ def test_samples_3e9_accepted_and_counted(tmp_path):
     assert "samples = 3000000000" in config.to_toml(cfg.raw)
 
 
+@pytest.mark.parametrize("samples", [2**32, 2**32 + 3])
+def test_runs_of_2_32_samples_or_more_start(tmp_path, capsys, samples):
+    """--samples 4294967296 gave an OverflowError traceback: the run's points word
+    (np.uint32(n)) could not hold it.  It runs now (to the time limit: exit 3)."""
+    out = tmp_path / "out"
+    code = cli.main(["run", "--samples", str(samples), "-q", "-o", str(out),
+                     "--time-limit", "0"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 3, err
+    assert "Traceback" not in err and "stopped at the time limit" in err
+    assert harness._points_word(samples) == 0
+    assert harness._points_word(2**32 - 1) == 2**32 - 1
+
+
 # --- limits -----------------------------------------------------------------------
 
 
