@@ -188,6 +188,11 @@ class Integer(Domain):
         return f"an integer in [{self.minimum}, {self.maximum}]"
 
 
+#: The largest float32: a setting beyond it became inf in the kernels, with numpy's
+#: "overflow encountered in cast" warnings instead of an error naming the key.
+FLOAT32_MAX = 3.4028234663852886e38
+
+
 @dataclass(frozen=True)
 class Number(Domain):
     """A finite number in an interval (each end open or closed, or unbounded)."""
@@ -208,6 +213,11 @@ class Number(Domain):
         value = float(value)
         if not math.isfinite(value):
             raise ValueError(f"must be finite, got {value!r}")
+        if abs(value) > FLOAT32_MAX:  # the kernels' float32 would make it inf
+            raise ValueError(
+                f"must be at most {FLOAT32_MAX:.7g} in magnitude (float32), "
+                f"got {value:g}"
+            )
         too_low = value <= self.low if self.open_low else value < self.low
         too_high = value >= self.high if self.open_high else value > self.high
         if too_low or too_high:

@@ -115,6 +115,11 @@ RUN_CONFIGS = {
     "NUL byte": ("name = 'x'\x00", "invalid TOML"),
     "unknown key": (_furnace() + "rm = true\n", "rm"),
     "albedo inf": (_furnace().replace("albedo = 0.5", "albedo = inf"), "albedo"),
+    "setting beyond float32": (
+        'seed = 1\nsamples = 4\n[scene]\ntype = "cap"\n[[estimators]]\nnee = true\n'
+        'shadow_roulette = true\nshadow_threshold = 1e308\n',
+        "estimators[0].shadow_threshold",
+    ),
     "radius whose square overflows": (
         _furnace().replace("albedo = 0.5", "albedo = 0.5\nradius = 1e308"), "radius"
     ),
