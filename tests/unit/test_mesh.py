@@ -275,6 +275,21 @@ def test_small_obj_loads(tmp_path):
     assert mesh.load(tmp_path).scene.v0.shape == (2, 3)
 
 
+@pytest.mark.parametrize("first", ["mtllib", "v"])
+def test_obj_and_mtl_with_a_byte_order_mark(tmp_path, first):
+    """A UTF-8 BOM made the first line's keyword unknown: the 'mtllib' line was lost
+    ("material 'white' is not defined (no mtllib)"), or the first vertex."""
+    text = OBJ if first == "mtllib" else OBJ.replace("v 0 0 0\n", "").replace(
+        "mtllib scene.mtl\n", "v 0 0 0\nmtllib scene.mtl\n")
+    assert text.startswith(first)
+    (tmp_path / "scene.mtl").write_text("\ufeff" + MTL, encoding="utf-8")
+    path = tmp_path / "scene.obj"
+    path.write_text("\ufeff" + text.replace("\n", "\r\n"), encoding="utf-8")
+    loaded = mesh.load(path)
+    assert loaded.material_names == ("white", "lamp")
+    np.testing.assert_allclose(_np(loaded.scene.v0)[0], [0, 0, 0])
+
+
 def test_missing_file(tmp_path):
     path = tmp_path / "nothing.obj"
     with pytest.raises(SceneError, match=_named(path) + ".*no such file"):

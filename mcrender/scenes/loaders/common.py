@@ -67,10 +67,12 @@ def read_bytes(path: Path) -> bytes:
 
 
 def read_text(path: Path) -> str:
-    """The file as text: UTF-8, else Latin-1 (which decodes any bytes)."""
+    """The file as text: UTF-8 (a leading byte-order mark dropped: it made the
+    first line's keyword unknown, so that a BOM before ``mtllib`` or ``v`` lost that
+    line), else Latin-1 (which decodes any bytes)."""
     data = read_bytes(path)
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError:
         return data.decode("latin-1")
 
