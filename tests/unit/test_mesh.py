@@ -906,6 +906,10 @@ HOSTILE = {
         )
     ),
     "negative_count.gltf": _gltf_edit(lambda d: d["accessors"][0].update(count=-3)),
+    # "count": 1e400 is an infinite float: int() raised OverflowError, a traceback
+    "infinite_count.gltf": _gltf_edit(
+        lambda d: d["accessors"][0].update(count=float("inf"))
+    ),
     "negative_offset.gltf": _gltf_edit(
         lambda d: d["bufferViews"][0].update(byteOffset=-12)
     ),

@@ -169,7 +169,8 @@ def _gltf_accessor(
         dtype = np.dtype("<" + _GL_COMPONENTS[acc["componentType"]])
         width = _GL_WIDTH[acc["type"]]
         count = int(acc["count"])
-    except (KeyError, IndexError, TypeError, ValueError):
+    except (KeyError, IndexError, TypeError, ValueError, OverflowError):
+        # OverflowError: "count": 1e400 is an infinite float in JSON
         raise SceneError(f"{where} is missing or malformed") from None
     if not 0 <= count <= MAX_VERTICES:
         raise SceneError(f"{where}: count {count:,} is not in 0..{MAX_VERTICES:,}")
@@ -253,7 +254,8 @@ def read(path: Path, notes: list[str]) -> MeshData:
         return _read_gltf_document(path, notes)
     except SceneError:
         raise
-    except (KeyError, IndexError, TypeError, AttributeError, ValueError) as err:
+    except (KeyError, IndexError, TypeError, AttributeError, ValueError,
+            OverflowError) as err:  # fmt: skip
         raise SceneError(
             f"{path}: malformed glTF ({type(err).__name__}: {err})"
         ) from None
