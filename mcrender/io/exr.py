@@ -40,9 +40,12 @@ half-written image, nor destroys the previous one.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import sys
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -397,6 +400,36 @@ def _stack(part: dict[str, Any], prefix: str, path: Path) -> np.ndarray:
     return np.stack(planes, axis=-1).astype(np.float32, copy=False)
 
 
+@contextlib.contextmanager
+def _library_messages():
+    """Capture what the OpenEXR C library writes to file descriptor 2 (a corrupt
+    chunk is reported there, beside the exception or the empty channels it gives):
+    yields a list that holds the captured lines once the block ends, so that they
+    go into the one error line instead of onto the terminal."""
+    lines: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no file descriptor 2 (embedded): nothing to hide
+        yield lines
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read(1 << 16).decode("utf-8", "replace")
+            lines += [line.strip() for line in text.splitlines() if line.strip()]
+
+
+def _corrupt(path: Path, messages: list[str]) -> ImageError:
+    detail = f" ({messages[0]})" if messages else ""
+    return ImageError(f"{path}: corrupt or truncated pixel data{detail}")
+
+
 def _check_exr_file(path: Path) -> None:
     try:
         found, regular = path.exists(), path.is_file()
@@ -422,7 +455,10 @@ def _check_pixel_memory(path: Path) -> None:
     from mcrender import limits
 
     try:
-        exr = OpenEXR.File(str(path), header_only=True)
+        with _library_messages() as messages:
+            exr = OpenEXR.File(str(path), header_only=True)
+        if not exr.parts:  # the header read, but no part of it (a truncated file)
+            raise _corrupt(path, messages)
         need = 0
         for i in range(len(exr.parts)):
             header = exr.header(i)
@@ -468,10 +504,14 @@ def read_exr(path: str | os.PathLike, *, layer: str | None = None) -> ExrImage:
     _check_exr_file(path)
     _check_pixel_memory(path)
     try:
-        exr = OpenEXR.File(str(path), separate_channels=True)
-        parts = [(exr.header(i), exr.channels(i)) for i in range(len(exr.parts))]
+        with _library_messages() as messages:
+            exr = OpenEXR.File(str(path), separate_channels=True)
+            parts = [(exr.header(i), exr.channels(i)) for i in range(len(exr.parts))]
     except Exception as e:  # OpenEXR raises RuntimeError; be robust to others
         raise ImageError(f"{path}: cannot be read as OpenEXR ({e})") from e
+    if not parts or any(not channels for _, channels in parts):
+        # the library reports a corrupt chunk on fd 2 and returns no channels
+        raise _corrupt(path, messages)
 
     header, part, prefix = _find_rgb(parts, layer, path)
     used = {f"{prefix}{c}" for c in _RGB}

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import OpenEXR
 import pytest
 
 from mcrender import cli, limits
@@ -453,7 +454,21 @@ def _compare_files(root: Path) -> dict:
     truncated = root / "truncated.exr"
     truncated.write_bytes(good.read_bytes()[:40])
     (root / "folder.exr").mkdir()
+    data = good.read_bytes()
+    (root / "cut.exr").write_bytes(data[: len(data) * 9 // 10])  # in the pixels
+    flipped = bytearray(data)
+    flipped[len(data) * 9 // 10] ^= 0xFF
+    (root / "flipped.exr").write_bytes(bytes(flipped))
+    deep = root / "deep.exr"
+    exr.write_exr(deep, np.ones((4, 4, 3)), stderr=np.full((4, 4, 3), 0.1))
+    header = OpenEXR.File(str(deep)).header()
+    header["mcrender"] = '{"schema": 1, "attributes": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    deep_rgb = {c: np.ones((4, 4), np.float32) for c in
+                ("R", "G", "B", "stderr.R", "stderr.G", "stderr.B")}  # fmt: skip
+    OpenEXR.File(header, deep_rgb).write(str(deep))
     return {
+        "truncated in the pixel data": ([root / "cut.exr", good], "cut.exr: corrupt or"),
+        "corrupt pixel data": ([root / "flipped.exr", good], "flipped.exr: corrupt or"),
         "mismatched sizes": ([good, small], "small.exr"),
         "not an EXR": ([good, text], "text.exr"),
         "empty file": ([empty, good], "empty.exr"),
@@ -468,7 +483,8 @@ def _compare_files(root: Path) -> dict:
     }
 
 
-COMPARE_FILES = ["mismatched sizes", "not an EXR", "empty file", "truncated",
+COMPARE_FILES = ["truncated in the pixel data", "corrupt pixel data",
+                 "mismatched sizes", "not an EXR", "empty file", "truncated",
                  "missing file", "a folder", "alpha nan", "alpha zero", "block zero",
                  "block larger than the image", "name too long"]  # fmt: skip
 
@@ -478,6 +494,19 @@ def test_compare_refuses_bad_files(tmp_path, capsys, case):
     args, culprit = _compare_files(tmp_path)[case]
     assert_refused(["compare", *args, "-o", tmp_path / "cmp"], culprit, tmp_path,
                    capsys)  # fmt: skip
+
+
+def test_a_corrupt_chunk_is_one_line_on_the_terminal(tmp_path, capfd):
+    """The OpenEXR library printed its own line for a corrupt chunk on file
+    descriptor 2, before mcrender's "no RGB channels (R, G, B); channels: []"."""
+    _compare_files(tmp_path)
+    capfd.readouterr()
+    code = _main(["compare", str(tmp_path / "cut.exr"), str(tmp_path / "good.exr"),
+                  "-o", str(tmp_path / "cmp")])  # fmt: skip
+    err = capfd.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("mcrender: error: "), err
+    assert "corrupt or truncated pixel data" in err
 
 
 def test_an_error_of_the_file_system_is_one_line(tmp_path, capsys, monkeypatch):
