@@ -551,6 +551,10 @@ def _read_attributes(header: dict[str, Any], path: Path) -> dict[str, Any]:
         attributes = payload["attributes"]
     except (TypeError, ValueError, KeyError) as e:
         raise ImageError(f"{path}: malformed {_ATTRIBUTE!r} attribute ({e})") from e
+    except RecursionError:  # '[' * 100000: a traceback before
+        raise ImageError(
+            f"{path}: malformed {_ATTRIBUTE!r} attribute (nested too deeply)"
+        ) from None
     if not isinstance(schema, int) or schema > ATTRIBUTE_SCHEMA:
         raise ImageError(
             f"{path}: {_ATTRIBUTE!r} attribute has schema {schema!r}; this mcrender "

@@ -469,6 +469,7 @@ def _compare_files(root: Path) -> dict:
     return {
         "truncated in the pixel data": ([root / "cut.exr", good], "cut.exr: corrupt or"),
         "corrupt pixel data": ([root / "flipped.exr", good], "flipped.exr: corrupt or"),
+        "attribute nested too deeply": ([deep, good], "deep.exr: malformed"),
         "mismatched sizes": ([good, small], "small.exr"),
         "not an EXR": ([good, text], "text.exr"),
         "empty file": ([empty, good], "empty.exr"),
@@ -484,6 +485,7 @@ def _compare_files(root: Path) -> dict:
 
 
 COMPARE_FILES = ["truncated in the pixel data", "corrupt pixel data",
+                 "attribute nested too deeply",
                  "mismatched sizes", "not an EXR", "empty file", "truncated",
                  "missing file", "a folder", "alpha nan", "alpha zero", "block zero",
                  "block larger than the image", "name too long"]  # fmt: skip
