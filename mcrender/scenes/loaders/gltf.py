@@ -159,19 +159,41 @@ def _gltf_buffers(doc: dict, binary: bytes | None, path: Path) -> list[bytes]:
     return buffers
 
 
+def _integer(value, what: str, path: Path, size: int | None = None) -> int:
+    """A glTF integer field (a count, an offset) or, given ``size``, an index into a
+    list of ``size``: JSON gives floats, booleans and negative numbers as well, and
+    Python's indexing would take -1 as the last entry and True as 1."""
+    whole = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+    if isinstance(value, bool) or not whole or value < 0:
+        kind = "an index (an integer >= 0)" if size is not None else "an integer >= 0"
+        raise SceneError(f"{path}: {what} must be {kind}, got {value!r}")
+    value = int(value)
+    if size is not None and value >= size:
+        raise SceneError(
+            f"{path}: {what} {value} does not exist "
+            + (f"(there are {size}: 0..{size - 1})" if size else "(there are none)")
+        )
+    return value
+
+
 def _gltf_accessor(
     doc: dict, buffers: list[bytes], index: int, path: Path
 ) -> np.ndarray:
     """[count, width] accessor values: float64 for float/normalized, int64 else."""
+    accessors = doc.get("accessors", [])
+    if not isinstance(accessors, list):
+        raise SceneError(f"{path}: 'accessors' must be a list")
+    index = _integer(index, "accessor", path, len(accessors))
     where = f"{path}: accessor {index}"
     try:
-        acc = doc["accessors"][index]
+        acc = accessors[index]
         dtype = np.dtype("<" + _GL_COMPONENTS[acc["componentType"]])
         width = _GL_WIDTH[acc["type"]]
-        count = int(acc["count"])
-    except (KeyError, IndexError, TypeError, ValueError, OverflowError):
-        # OverflowError: "count": 1e400 is an infinite float in JSON
+        count = acc["count"]
+    except (KeyError, IndexError, TypeError, ValueError):
         raise SceneError(f"{where} is missing or malformed") from None
+    # "count": 6.5 or 1e400 (an infinite float in JSON) is not a count
+    count = _integer(count, f"accessor {index} count", path)
     if not 0 <= count <= MAX_VERTICES:
         raise SceneError(f"{where}: count {count:,} is not in 0..{MAX_VERTICES:,}")
     if "sparse" in acc:
@@ -179,17 +201,25 @@ def _gltf_accessor(
     if "bufferView" not in acc:
         values = np.zeros((count, width), dtype)
     else:
-        try:
-            view = doc["bufferViews"][acc["bufferView"]]
-            data = buffers[view["buffer"]]
-        except (KeyError, IndexError, TypeError):
-            raise SceneError(f"{where}: bad bufferView") from None
-        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        views = doc.get("bufferViews", [])
+        if not isinstance(views, list):
+            raise SceneError(f"{path}: 'bufferViews' must be a list")
+        what = f"accessor {index} bufferView"
+        v = _integer(acc["bufferView"], what, path, len(views))
+        view = views[v]
+        if not isinstance(view, dict):
+            raise SceneError(f"{where}: bad bufferView")
+
+        def field(table, key, what):
+            return _integer(table.get(key, 0), f"{what} {key}", path)
+
+        b = _integer(view.get("buffer"), f"bufferView {v} buffer", path, len(buffers))
+        data = buffers[b]
+        view_offset = field(view, "byteOffset", f"bufferView {v}")
+        start = view_offset + field(acc, "byteOffset", f"accessor {index}")
         element = dtype.itemsize * width
-        stride = view.get("byteStride") or element
-        end = view.get("byteOffset", 0) + view.get("byteLength", 0)
-        if not (start >= 0 and stride > 0):
-            raise SceneError(f"{where}: negative byteOffset or byteStride")
+        stride = field(view, "byteStride", f"bufferView {v}") or element
+        end = view_offset + field(view, "byteLength", f"bufferView {v}")
         if count and (start + stride * (count - 1) + element > min(end, len(data))):
             raise SceneError(f"{where} reaches past the end of its bufferView")
         values = np.ndarray(
@@ -271,10 +301,23 @@ def _read_gltf_document(path: Path, notes: list[str]) -> MeshData:
 
     # --- scene graph -> (mesh, world matrix, name) ---
     scenes = doc.get("scenes", [])
+    if not all(isinstance(x, list) for x in (nodes, meshes, materials, scenes)):
+        raise SceneError(
+            f"{path}: 'nodes', 'meshes', 'materials' and 'scenes' must be lists"
+        )
+
+    def node_index(value, what: str) -> int:
+        return _integer(value, what, path, len(nodes))
+
     if scenes:
-        roots = scenes[doc.get("scene", 0)].get("nodes", [])
+        chosen = scenes[_integer(doc.get("scene", 0), "scene", path, len(scenes))]
+        roots = [node_index(r, "a scene's node") for r in chosen.get("nodes", [])]
     else:
-        children = {c for n in nodes for c in n.get("children", [])}
+        children = {
+            node_index(c, f"node {i}'s child")
+            for i, n in enumerate(nodes)
+            for c in n.get("children", [])
+        }
         roots = [i for i in range(len(nodes)) if i not in children]
     instances = []
     stack = [(r, np.eye(4)) for r in reversed(roots)]
@@ -295,11 +338,11 @@ def _read_gltf_document(path: Path, notes: list[str]) -> MeshData:
             raise SceneError(f"{path}: node {i} has a non-finite transform")
         world = parent @ local
         if "mesh" in node:
-            mesh_name = meshes[node["mesh"]].get("name")
-            instances.append(
-                (node["mesh"], world, node.get("name") or mesh_name or f"node{i}")
-            )
-        stack.extend((c, world) for c in reversed(node.get("children", [])))
+            m = _integer(node["mesh"], f"node {i}'s mesh", path, len(meshes))
+            mesh_name = meshes[m].get("name")
+            instances.append((m, world, node.get("name") or mesh_name or f"node{i}"))
+        kids = [node_index(c, f"node {i}'s child") for c in node.get("children", [])]
+        stack.extend((c, world) for c in reversed(kids))
     if not nodes and meshes:
         instances = [
             (m, np.eye(4), meshes[m].get("name") or f"mesh{m}")
