@@ -12,13 +12,15 @@ scene file's folder (:func:`local_file`).
 
 from __future__ import annotations
 
+import re
 import urllib.parse
 from pathlib import Path
 
 from mcrender.scenes.base import SceneError
 from mcrender.scenes.tables import MAX_TRIANGLES
 
-__all__ = ["MAX_FILE_BYTES", "MAX_VERTICES", "read_bytes", "read_text", "local_file"]
+__all__ = ["MAX_FILE_BYTES", "MAX_VERTICES", "read_bytes", "read_text", "local_file",
+           "number", "integer", "check_numbers"]  # fmt: skip
 
 #: The largest scene file read (bytes).  A scene at :data:`MAX_TRIANGLES` takes a
 #: few tens of MiB in any supported format.
@@ -27,6 +29,43 @@ MAX_FILE_BYTES = 256 * 2**20
 #: The most vertices (and normals, and accessor elements) a file may declare: three
 #: for each of :data:`MAX_TRIANGLES` triangles.
 MAX_VERTICES = 3 * MAX_TRIANGLES
+
+
+#: A number as text formats write it: ASCII digits, an optional exponent, or nan/inf
+#: (refused later, as not finite).  Python's own ``float`` and ``int`` also take
+#: ``1_0`` (as 10) and digits of any script, which no mesh format allows.
+_NUMBER = re.compile(
+    r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf(?:inity)?)",
+    re.ASCII | re.IGNORECASE,
+)
+_INTEGER = re.compile(r"[+-]?\d+", re.ASCII)
+_NUMBERS = re.compile(
+    rb"(?:" + _NUMBER.pattern.encode() + rb")(?: (?:" + _NUMBER.pattern.encode()
+    + rb"))*",
+    re.IGNORECASE,
+)  # fmt: skip
+
+
+def number(token: str) -> float:
+    """A text file's number (ValueError if ``token`` is none, see ``_NUMBER``)."""
+    if not _NUMBER.fullmatch(token):
+        raise ValueError(f"not a number: {token!r}")
+    return float(token)
+
+
+def integer(token: str) -> int:
+    """A text file's integer: ASCII digits with an optional sign (else ValueError)."""
+    if not _INTEGER.fullmatch(token):
+        raise ValueError(f"not an integer: {token!r}")
+    return int(token)
+
+
+def check_numbers(tokens: list[bytes]) -> None:
+    """ValueError unless every one of ``tokens`` (a binary file's ascii words) is a
+    number as :func:`number` reads them: one match over the joined words, so a
+    block of a million is checked at C speed before numpy converts it."""
+    if tokens and not _NUMBERS.fullmatch(b" ".join(tokens)):
+        raise ValueError("not numbers")
 
 
 def is_file(path: Path) -> bool:

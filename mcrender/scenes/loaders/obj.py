@@ -23,6 +23,8 @@ from mcrender.scenes.loaders.common import (
     local_file,
     read_text,
 )
+from mcrender.scenes.loaders.common import integer as _integer
+from mcrender.scenes.loaders.common import number as _number
 from mcrender.scenes.tables import (
     MAX_TRIANGLES,
     MeshData,
@@ -38,7 +40,7 @@ def _floats(tokens, where: str, what: str, count: int) -> list[float]:
     if len(tokens) < count:
         raise SceneError(f"{where}: {what} needs {count} numbers, got {tokens}")
     try:
-        return [float(t) for t in tokens[:count]]
+        return [_number(t) for t in tokens[:count]]
     except ValueError:
         raise SceneError(f"{where}: {what} must be numbers, got {tokens}") from None
 
@@ -132,7 +134,7 @@ def _obj_index(token: str, count: int, where: str) -> int:
     read), but none beyond :data:`MAX_VERTICES`.
     """
     try:
-        i = int(token)
+        i = _integer(token)
     except ValueError:
         raise SceneError(f"{where}: bad index {token!r}") from None
     if 0 < i <= MAX_VERTICES:

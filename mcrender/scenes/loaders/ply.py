@@ -20,7 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from mcrender.scenes.base import SceneError
-from mcrender.scenes.loaders.common import MAX_VERTICES, read_bytes
+from mcrender.scenes.loaders.common import (
+    MAX_VERTICES,
+    check_numbers,
+    integer,
+    number,
+    read_bytes,
+)
 from mcrender.scenes.tables import (
     MAX_TRIANGLES,
     MeshData,
@@ -74,7 +80,7 @@ def _ply_header(data: bytes, path: Path):
             if tokens[0] == "format":
                 fmt = tokens[1]
             elif tokens[0] == "element":
-                count = int(tokens[2])
+                count = integer(tokens[2])
                 if count < 0:
                     raise ValueError
                 elements.append((tokens[1], count, []))
@@ -142,6 +148,7 @@ def _ply_ascii(text: bytes, elements, path: Path) -> dict[str, dict]:
                 block = tokens[pos : pos + n * count]
                 if len(block) < n * count:
                     raise IndexError
+                check_numbers(block)
                 arr = np.array(block).astype(np.float64).reshape(count, n)
                 pos += n * count
                 out[name] = {p.name: arr[:, k] for k, p in enumerate(props)}
@@ -149,13 +156,14 @@ def _ply_ascii(text: bytes, elements, path: Path) -> dict[str, dict]:
             for _ in range(count):
                 for p in props:
                     if p.count_dtype is None:
-                        columns[p.name].append(float(tokens[pos]))
+                        columns[p.name].append(number(tokens[pos].decode("latin-1")))
                         pos += 1
                     else:
-                        m = int(tokens[pos])
+                        m = integer(tokens[pos].decode("latin-1"))
                         items = tokens[pos + 1 : pos + 1 + m]
                         if len(items) < m:
                             raise IndexError
+                        check_numbers(items)
                         columns[p.name].append(np.array(items).astype(np.float64))
                         pos += 1 + m
             out[name] = _element(columns, props)
