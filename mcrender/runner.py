@@ -282,11 +282,21 @@ def _camera(cfg: ExperimentConfig, scene_cfg, loaded):
             "scene.path",
             f"{loaded.source}: the scene has no camera (camera.json)",
         )
-    if scene_cfg.width or scene_cfg.height:
-        cam = cam.with_resolution(
+    return _resized(cfg, scene_cfg, cam)
+
+
+def _resized(cfg, scene_cfg, cam):
+    """``cam`` at the config's ``scene.width``/``scene.height`` (where given): a size
+    refused by the camera (too many pixels) names those keys."""
+    if not (scene_cfg.width or scene_cfg.height):
+        return cam
+    try:
+        return cam.with_resolution(
             scene_cfg.width or cam.width, scene_cfg.height or cam.height
         )
-    return cam
+    except SceneError as err:
+        keys = [f"scene.{k}" for k in ("width", "height") if getattr(scene_cfg, k)]
+        raise ConfigError(cfg.source, "/".join(keys), str(err)) from None
 
 
 def _run_images(

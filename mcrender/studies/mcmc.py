@@ -246,11 +246,7 @@ def _load(cfg: StudyConfig):
         raise ConfigError(
             cfg.source, "scene.path", f"{loaded.source}: the scene has no camera"
         )
-    if cfg.scene.width or cfg.scene.height:
-        cam = cam.with_resolution(
-            cfg.scene.width or cam.width, cfg.scene.height or cam.height
-        )
-    return loaded, cam
+    return loaded, runner._resized(cfg, cfg.scene, cam)
 
 
 def total_samples(cfg: StudyConfig) -> int:
