@@ -860,9 +860,11 @@ def _compare(args) -> int:
     if not 0.0 < args.alpha < 1.0:
         raise _BadInput(f"--alpha must lie in (0, 1), got {args.alpha:g}")
     results.check_output_dir(args.out, "--out")  # before any work
-    plots.plt.prefetch()  # for the p-value map, while the images are read
     a = exr.read_exr(args.image)
     b = exr.read_exr(args.reference)
+    # for the p-value map, while the tests run (not during the reads: an EXR read
+    # captures what the OpenEXR library writes to file descriptor 2)
+    plots.plt.prefetch()
     if a.stderr is None:
         raise _BadInput(
             f"{args.image}: no stderr.R/G/B channels (render it with mcrender with 2 "

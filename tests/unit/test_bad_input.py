@@ -124,6 +124,12 @@ RUN_CONFIGS = {
     "radius whose square overflows": (
         _furnace().replace("albedo = 0.5", "albedo = 0.5\nradius = 1e308"), "radius"
     ),
+    "mesh height with too many pixels": (
+        'seed = 1\nsamples = 4\n[scene]\ntype = "mesh"\npath = "cornell-box"\n'
+        "width = 24\nheight = 9223372036854775807\n[[estimators]]\nnee = true\n"
+        'termination = "fixed"\ndepth = 2\n',
+        "scene.width/scene.height: ",
+    ),
     "mesh path too long for the file system": (
         'seed = 1\nsamples = 4\n[scene]\ntype = "mesh"\npath = "' + "x" * 300
         + '.obj"\n[[estimators]]\nnee = true\n',

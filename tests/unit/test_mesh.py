@@ -940,6 +940,32 @@ HOSTILE = {
         )
     ),
     "uri_not_a_string.gltf": _gltf_edit(lambda d: d["buffers"][0].update(uri=5)),
+    # indices that Python's lists would take (-1: the last entry, True: 1)
+    **{
+        f"{what}_{label}.gltf": _gltf_edit(edit(value))
+        for what, edit in {
+            "mesh": lambda v: lambda d: d["nodes"][0].update(mesh=v),
+            "position": lambda v: lambda d: d["meshes"][0]["primitives"][0][
+                "attributes"
+            ].update(POSITION=v),
+            "buffer_view": lambda v: lambda d: d["accessors"][0].update(bufferView=v),
+            "buffer": lambda v: lambda d: d["bufferViews"][0].update(buffer=v),
+            "scene_node": lambda v: lambda d: d["scenes"][0].update(nodes=[v]),
+            "scene": lambda v: lambda d: d.update(scene=v),
+        }.items()
+        for label, value in (("minus_one", -1), ("true", True), ("half", 0.5))
+    },
+    # numbers that Python's float and int take, but no mesh format writes
+    "underscore.obj": OBJ.replace("v 0 1 0", "v 0 1_0 0"),
+    "arabic_index.obj": OBJ + "f 1 2 \u0663\n",
+    "underscore.ply": PLY_ASCII.replace("1 1 0", "1_0 1 0", 1),
+    "count_not_whole.gltf": _gltf_edit(lambda d: d["accessors"][0].update(count=2.5)),
+    "byte_length_infinite.gltf": _gltf_edit(
+        lambda d: d["bufferViews"][0].update(byteLength=float("inf"))
+    ),
+    "stride_negative.gltf": _gltf_edit(
+        lambda d: d["bufferViews"][0].update(byteStride=-12)
+    ),
     "truncated.glb": b"glTF" + struct.pack("<IIII", 2, 10**9, 10**9, 0x4E4F534A),
     "hot_emission.obj": OBJ.replace("scene.mtl", "hot.mtl"),
 }
