@@ -181,12 +181,25 @@ def parse(raw: dict, source: str) -> StudyConfig:
     nee = c.boolean(study.get("nee", True), "study.nee")
     m = c.table(raw.get("mcmc", {}), "mcmc")
     c.keys(m, _MCMC, "mcmc")
-    chains = c.integer(m.get("chains", 64), "mcmc.chains", 1)
-    steps = c.integer(m.get("steps", 20000), "mcmc.steps", 2)
-    burn_in = c.integer(m.get("burn_in", 500), "mcmc.burn_in", 0)
-    candidates = c.integer(m.get("candidates", 64), "mcmc.candidates", 1)
-    n_b = c.integer(m.get("normalization_samples", 200_000),
-                    "mcmc.normalization_samples", 2)  # fmt: skip
+
+    def count(value, key: str, minimum: int) -> int:
+        # the chains' loops index steps with 32-bit integers
+        n = c.integer(value, key, minimum)
+        if n > MAX_COUNT:
+            c.fail(key, f"must be at most {MAX_COUNT:,}, got {n:,}")
+        return n
+
+    chains = count(m.get("chains", 64), "mcmc.chains", 1)
+    steps = count(m.get("steps", 20000), "mcmc.steps", 2)
+    burn_in = count(m.get("burn_in", 500), "mcmc.burn_in", 0)
+    candidates = count(m.get("candidates", 64), "mcmc.candidates", 1)
+    n_b = count(m.get("normalization_samples", 200_000),
+                "mcmc.normalization_samples", 2)  # fmt: skip
+    dims = [2 + 3 * kk for kk in k]
+    _fits(c, "mcmc.steps", chains * steps * TRACE_BYTES,
+          f"{chains} chains of {steps:,} recorded steps")  # fmt: skip
+    _fits(c, "mcmc.candidates", chains * candidates * 4 * (max(dims) + 4),
+          f"{chains} chains of {candidates:,} candidates")  # fmt: skip
     mutation = c.string(m.get("mutation", "kelemen"), "mcmc.mutation",
                         metropolis.MUTATIONS)  # fmt: skip
     p_large = c.number(m.get("p_large", 0.3), "mcmc.p_large")
@@ -203,9 +216,9 @@ def parse(raw: dict, source: str) -> StudyConfig:
     if "ensemble" in raw:
         e = c.table(raw["ensemble"], "ensemble")
         c.keys(e, _ENSEMBLE, "ensemble")
-        walkers = c.integer(e.get("walkers", 64), "ensemble.walkers", 2)
-        e_steps = c.integer(e.get("steps", 2000), "ensemble.steps", 2)
-        e_burn = c.integer(e.get("burn_in", 200), "ensemble.burn_in", 0)
+        walkers = count(e.get("walkers", 64), "ensemble.walkers", 2)
+        e_steps = count(e.get("steps", 2000), "ensemble.steps", 2)
+        e_burn = count(e.get("burn_in", 200), "ensemble.burn_in", 0)
         eks = e.get("k", list(k))
         eks = eks if isinstance(eks, list) else [eks]
         e_k = tuple(c.integer(v, "ensemble.k", 1) for v in eks)
@@ -218,6 +231,10 @@ def parse(raw: dict, source: str) -> StudyConfig:
                 ensemble.check_walkers(walkers, dim)
             except ValueError as err:
                 c.fail("ensemble.walkers", f"{err} (k = {kk}: d = 2 + 3k)")
+            # emcee keeps every step of every walker (positions and log-probability)
+            n = e_burn + e_steps
+            _fits(c, "ensemble.steps", walkers * n * (dim + 1) * 8,
+                  f"{walkers} walkers of {n:,} steps (k = {kk})")  # fmt: skip
     return StudyConfig(
         name=name, scene=scene, k=k, spp=spp, nee=nee, chains=chains, steps=steps,
         burn_in=burn_in, p_large=p_large, mutation=mutation, scale=scale,
@@ -234,6 +251,24 @@ def loads(text: str, source: str = "<config>") -> StudyConfig:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(source, "", f"invalid TOML: {err}") from None
     return parse(raw, source)
+
+
+#: Largest chain, step or sample count of the study: the chains' loops index their
+#: steps with 32-bit integers (2**63 - 1 steps gave an OverflowError traceback).
+MAX_COUNT = 2**31 - 1
+#: Bytes a recorded step of one chain keeps until the estimate (its value and the
+#: pixel and contribution it splats, with room to spare).
+TRACE_BYTES = 32
+
+
+def _fits(c: Checker, key: str, need: int, what: str) -> None:
+    """Refuse (naming ``key``) a size whose arrays cannot fit in memory."""
+    from mcrender import limits
+
+    try:
+        limits.check_memory(need, f"{what} need")
+    except ValueError as err:
+        c.fail(key, str(err))
 
 
 def _load(cfg: StudyConfig):

@@ -138,6 +138,35 @@ RUN_CONFIGS = {
 }
 
 
+_MCMC = (Path(__file__).parents[2] / "configs" / "mcmc-vs-independent.toml").read_text(
+    encoding="utf-8"
+)
+#: the MCMC study's counts: 32-bit step indices, and chains kept in memory
+MCMC_CONFIGS = {
+    "ensemble steps beyond 32 bits": (
+        "steps = 20000", "steps = 9223372036854775807", "ensemble.steps: must be at"
+    ),
+    "chain steps beyond 32 bits": (
+        "steps = 40000", "steps = 9223372036854775807", "mcmc.steps: must be at"
+    ),
+    "chain traces beyond memory": (
+        "steps = 40000", "steps = 2000000000", "mcmc.steps: 64 chains of"
+    ),
+    "ensemble chain beyond memory": (
+        "walkers = 32", "walkers = 2000000000", "ensemble.steps: 2000000000 walkers"
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(MCMC_CONFIGS))
+def test_mcmc_study_refuses_counts_it_cannot_hold(tmp_path, capsys, case, monkeypatch):
+    old, new, culprit = MCMC_CONFIGS[case]
+    assert old in _MCMC
+    monkeypatch.chdir(tmp_path)
+    cfg = _config(tmp_path, _MCMC.replace(old, new, 1))
+    assert_refused(["run", cfg, "-q"], culprit, tmp_path, capsys)
+
+
 @pytest.mark.parametrize("case", list(RUN_CONFIGS))
 def test_run_refuses_bad_config(tmp_path, capsys, case, monkeypatch):
     text, culprit = RUN_CONFIGS[case]
