@@ -92,7 +92,7 @@ def _read_marker(folder: Path) -> dict | None:
         if marker.stat().st_size > _MARKER_MAX_BYTES:
             return None
         data = json.loads(marker.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
         return None
     if not isinstance(data, dict) or data.get("format") != _FORMAT:
         return None

@@ -106,12 +106,14 @@ class Store:
             raise CheckpointError(f"--resume: no checkpoint at {self.path}")
         try:
             arrays, manifest = from_bytes(self.path.read_bytes())
-            if manifest is None or manifest.get("format") != FORMAT:
+            if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
                 raise ValueError("no mcrender checkpoint manifest")
             meta = manifest["state"]
             stored = manifest["identity"]
+            if not isinstance(meta, dict) or not isinstance(stored, dict):
+                raise ValueError("a malformed manifest")
         except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile,
-                EOFError) as err:  # fmt: skip
+                EOFError, RecursionError) as err:  # fmt: skip
             raise CheckpointError(
                 f"{self.path}: corrupt or not an mcrender checkpoint ({err}); it was "
                 "left as it is"

@@ -163,7 +163,8 @@ class Camera:
         """
         path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
+            # a byte-order mark (some editors write one) is not part of the JSON
+            text = path.read_text(encoding="utf-8-sig")
         except FileNotFoundError:
             raise SceneError(f"{path}: camera file not found") from None
         except (OSError, UnicodeDecodeError) as err:
@@ -175,6 +176,8 @@ class Camera:
                 f"{path}: invalid JSON at line {err.lineno} column {err.colno}: "
                 f"{err.msg}"
             ) from None
+        except RecursionError:  # '[' * 100000: a traceback before
+            raise SceneError(f"{path}: invalid JSON (nested too deeply)") from None
         if not isinstance(doc, dict):
             raise SceneError(f"{path}: a camera must be a JSON object")
         model = doc.get("model", "pinhole")

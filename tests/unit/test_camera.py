@@ -186,6 +186,16 @@ def test_from_json_file_errors(tmp_path):
     path.write_text('{"origin": [0, 0,')
     with pytest.raises(SceneError, match=re.escape(str(path)) + ": invalid JSON"):
         Camera.from_json(path)
+    path.write_text("[" * 100_000 + "]" * 100_000)  # a RecursionError traceback before
+    deep = re.escape(str(path)) + ": .*nested too deeply"
+    with pytest.raises(SceneError, match=deep):
+        Camera.from_json(path)
+
+
+def test_from_json_reads_past_a_byte_order_mark(tmp_path):
+    path = tmp_path / "camera.json"
+    path.write_text("\ufeff" + json.dumps(_doc()), encoding="utf-8")
+    assert Camera.from_json(path) == Camera.from_json(CORNELL_JSON)
 
 
 def test_constructor_validates():

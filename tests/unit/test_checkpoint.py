@@ -10,11 +10,13 @@ on from the file.  Subprocesses: ``mcrender run`` killed with SIGKILL, then
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import time
 
 import _jobs
+import numpy as np
 import pytest
 from test_distributed import ESTIMATOR, PARAMS, RAYS, SCENE, assert_same_bits
 
@@ -79,6 +81,14 @@ def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
         checkpoint.Store(file, IDENT, resume=True).load()
     assert file.read_bytes() == blob[: len(blob) // 2]
+    # a manifest that is JSON but not a checkpoint's: a list, nested too deeply, or
+    # with a state that is not a table (tracebacks before)
+    not_a_table = {"format": checkpoint.FORMAT, "state": [], "identity": {}}
+    for manifest in ([1, 2], "[" * 100_000 + "]" * 100_000, not_a_table):
+        text = manifest if isinstance(manifest, str) else json.dumps(manifest)
+        np.savez(file, manifest=np.frombuffer(text.encode(), np.uint8))
+        with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+            checkpoint.Store(file, IDENT, resume=True).load()
     # a stored call of another run (another scene, seed or plan): refused
     store = checkpoint.Store(file, IDENT, resume=False)
     file.unlink()
