@@ -465,7 +465,8 @@ def read_text(path: str | Path) -> str:
             raise ConfigError(str(path), "", "not a regular file")
         if path.exists() and path.stat().st_size > MAX_CONFIG_BYTES:
             raise ConfigError(str(path), "", f"larger than {MAX_CONFIG_BYTES} bytes")
-        return path.read_text(encoding="utf-8")
+        # a byte-order mark (Windows editors write one) is not part of the TOML
+        return path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise ConfigError(str(path), "", "no such file") from None
     except (OSError, UnicodeDecodeError) as err:

@@ -63,7 +63,6 @@ from __future__ import annotations
 import math
 import platform
 import time
-import tomllib
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -246,11 +245,7 @@ def parse(raw: dict, source: str) -> StudyConfig:
 
 
 def loads(text: str, source: str = "<config>") -> StudyConfig:
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(source, "", f"invalid TOML: {err}") from None
-    return parse(raw, source)
+    return parse(config_lib.parse_toml(text, source), source)
 
 
 #: Largest chain, step or sample count of the study: the chains' loops index their

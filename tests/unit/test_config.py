@@ -100,6 +100,12 @@ def test_missing_file(tmp_path):
         config.load(tmp_path / "nope.toml")
 
 
+def test_a_byte_order_mark_before_the_toml_is_skipped(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    assert config.load(path).estimators == config.loads(GOOD, "good.toml").estimators
+
+
 def test_query_must_be_inside_the_sphere():
     text = GOOD + "\n[query]\norigin = [2.0, 0.0, 0.0]\n"
     with pytest.raises(ConfigError, match="query.origin"):

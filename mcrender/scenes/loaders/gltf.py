@@ -90,7 +90,7 @@ def _gltf_document(path: Path) -> tuple[dict, bytes | None]:
     else:
         text = data
     try:
-        doc = json.loads(text.decode("utf-8"))
+        doc = json.loads(text.decode("utf-8-sig"))  # a byte-order mark is skipped
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise SceneError(f"{path}: invalid glTF JSON ({err})") from None
     except RecursionError:
