@@ -959,6 +959,18 @@ HOSTILE = {
     "underscore.obj": OBJ.replace("v 0 1 0", "v 0 1_0 0"),
     "arabic_index.obj": OBJ + "f 1 2 \u0663\n",
     "underscore.ply": PLY_ASCII.replace("1 1 0", "1_0 1 0", 1),
+    # PLY values outside their declared type, lists of negative or absurd length
+    "colour_beyond_uchar.ply": PLY_ASCII.replace("255 0 51", "300 0 51"),
+    "index_not_whole.ply": PLY_ASCII.replace("3 0 4 1 10", "3 0 4 0.5 10"),
+    "index_not_whole_binary.ply": _BINARY_PLY.replace(b"{faces}", b"1").replace(
+        b"list uchar int", b"list uchar float"
+    ) + _TRIANGLE + struct.pack("<B3f3f", 3, 0, 1, 1.5, 0.5, 0.5, 0.5),
+    "list_negative_binary.ply": _BINARY_PLY.replace(b"{faces}", b"1").replace(
+        b"list uchar int", b"list int int"
+    ) + _TRIANGLE + struct.pack("<i3i3f", -5, 0, 1, 2, 0.5, 0.5, 0.5),
+    "list_huge_binary.ply": _BINARY_PLY.replace(b"{faces}", b"1").replace(
+        b"list uchar int", b"list int int"
+    ) + _TRIANGLE + struct.pack("<i3i3f", 2**31 - 1, 0, 1, 2, 0.5, 0.5, 0.5),
     "count_not_whole.gltf": _gltf_edit(lambda d: d["accessors"][0].update(count=2.5)),
     "byte_length_infinite.gltf": _gltf_edit(
         lambda d: d["bufferViews"][0].update(byteLength=float("inf"))

@@ -152,6 +152,8 @@ def _ply_ascii(text: bytes, elements, path: Path) -> dict[str, dict]:
                 arr = np.array(block).astype(np.float64).reshape(count, n)
                 pos += n * count
                 out[name] = {p.name: arr[:, k] for k, p in enumerate(props)}
+                for k, p in enumerate(props):
+                    _check_values(arr[:, k], p.dtype, f"{name} {p.name}", path)
                 continue
             for _ in range(count):
                 for p in props:
@@ -167,9 +169,42 @@ def _ply_ascii(text: bytes, elements, path: Path) -> dict[str, dict]:
                         columns[p.name].append(np.array(items).astype(np.float64))
                         pos += 1 + m
             out[name] = _element(columns, props)
+            for p in props:
+                values = columns[p.name]
+                if p.count_dtype is not None:
+                    lengths = [len(v) for v in values]
+                    _check_values(lengths, p.count_dtype, f"{name} {p.name} counts",
+                                  path)  # fmt: skip
+                    values = np.concatenate(values) if values else []
+                _check_values(values, p.dtype, f"{name} {p.name}", path)
+    except SceneError:
+        raise
     except (IndexError, ValueError):
         raise SceneError(f"{path}: PLY data ends early or is not numeric") from None
     return out
+
+
+def _check_list(m: int, p: _PlyProperty, left: int, element: str, row: int,
+                path: Path) -> None:  # fmt: skip
+    """A binary list's length ``m``: not negative (numpy would read the rest of the
+    file for -1), and within the ``left`` bytes of the file."""
+    if m < 0:
+        raise SceneError(f"{path}: {element} {row}: {p.name} has {m} items")
+    if m * p.dtype.itemsize > left:
+        raise SceneError(f"{path}: PLY data ends early (truncated file?)")
+
+
+def _check_values(values, dtype: np.dtype, what: str, path: Path) -> None:
+    """Ascii values of an integer ``dtype`` must be integers of its range (``300``
+    as a uchar colour was wrapped to 44)."""
+    if dtype.kind not in "iu" or not len(values):
+        return
+    info = np.iinfo(dtype)
+    v = np.asarray(values, np.float64)
+    if not (np.all(v == np.floor(v)) and v.min() >= info.min and v.max() <= info.max):
+        raise SceneError(
+            f"{path}: {what} must be integers in [{info.min}, {info.max}] ({dtype})"
+        )
 
 
 def _ply_binary(data: bytes, offset: int, elements, endian: str, path: Path):
@@ -196,9 +231,12 @@ def _ply_binary(data: bytes, offset: int, elements, endian: str, path: Path):
                 else:
                     cdt = p.count_dtype.newbyteorder(endian)
                     m = int(np.frombuffer(data, cdt, 1, probe)[0]) if count else 0
+                    _check_list(m, p, len(data) - probe - cdt.itemsize, name, 0, path)
                     fields.append(("__n_" + p.name, cdt))
                     fields.append((p.name, p.dtype.newbyteorder(endian), (m,)))
                     probe += cdt.itemsize + m * p.dtype.itemsize
+        except SceneError:
+            raise
         except ValueError:
             raise short() from None
         row = np.dtype(fields)
@@ -219,7 +257,7 @@ def _ply_binary(data: bytes, offset: int, elements, endian: str, path: Path):
         # Slow path: lists of varying length, row by row.
         columns: dict[str, list] = {p.name: [] for p in props}
         try:
-            for _ in range(count):
+            for i in range(count):
                 for p in props:
                     if p.count_dtype is None:
                         dt = p.dtype.newbyteorder(endian)
@@ -229,9 +267,12 @@ def _ply_binary(data: bytes, offset: int, elements, endian: str, path: Path):
                         cdt = p.count_dtype.newbyteorder(endian)
                         m = int(np.frombuffer(data, cdt, 1, offset)[0])
                         offset += cdt.itemsize
+                        _check_list(m, p, len(data) - offset, name, i, path)
                         dt = p.dtype.newbyteorder(endian)
                         columns[p.name].append(np.frombuffer(data, dt, m, offset))
                         offset += m * dt.itemsize
+        except SceneError:
+            raise
         except ValueError:
             raise short() from None
         out[name] = _element(columns, props)
@@ -283,6 +324,14 @@ def read(path: Path, notes: list[str]) -> MeshData:
 
     # Fan-triangulate: (0, k, k+1) of each polygon, in file order.
     lists = face[key]
+    flat = lists if isinstance(lists, np.ndarray) else (
+        np.concatenate([np.asarray(v).ravel() for v in lists]) if len(lists) else []
+    )  # fmt: skip
+    flat = np.asarray(flat)
+    if flat.dtype.kind == "f" and not np.all(
+        np.isfinite(flat) & (flat == np.floor(flat))
+    ):
+        raise SceneError(f"{path}: face {key} must be whole numbers (vertex indices)")
     if isinstance(lists, np.ndarray) and lists.ndim == 2:
         m = lists.shape[1]
         if m < 3:
