@@ -551,8 +551,9 @@ def experiment_name(c: Checker, raw: dict) -> str:
     elsewhere).  Without a ``name`` key, the config file's name made plain."""
     if "name" not in raw:
         return default_name(c.source)
+    name = c.string(raw["name"], "name")  # a ConfigError of its own
     try:
-        return limits.check_name(c.string(raw["name"], "name"))
+        return limits.check_name(name)
     except ValueError as err:
         c.fail("name", str(err).removeprefix("name "))
 

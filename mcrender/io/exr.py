@@ -426,7 +426,8 @@ def _library_messages():
 
 
 def _corrupt(path: Path, messages: list[str]) -> ImageError:
-    detail = f" ({messages[0]})" if messages else ""
+    # the library's line names the file too: once is enough
+    detail = f" ({messages[0].removeprefix(f'{path}: ')})" if messages else ""
     return ImageError(f"{path}: corrupt or truncated pixel data{detail}")
 
 

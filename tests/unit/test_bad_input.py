@@ -69,6 +69,9 @@ def assert_refused(argv, culprit: str, root: Path, capsys) -> str:
     assert len(lines) == 1, captured.err
     assert "Traceback" not in captured.err
     assert culprit in lines[0], (culprit, lines[0])
+    # the message names its file and key once ("X: name: X: name: ..." before)
+    head = lines[0].removeprefix("mcrender: error: ").split(": ")[0]
+    assert lines[0].count(head + ": ") <= 1, lines[0]
     assert _snapshot(root) == before, "the file tree changed"
     return lines[0]
 
@@ -116,6 +119,7 @@ RUN_CONFIGS = {
     "NUL byte": ("name = 'x'\x00", "invalid TOML"),
     "unknown key": (_furnace() + "rm = true\n", "rm"),
     "albedo inf": (_furnace().replace("albedo = 0.5", "albedo = inf"), "albedo"),
+    "name of another type": (_furnace().replace('name = "x"', "name = 3"), "name"),
     "setting beyond float32": (
         'seed = 1\nsamples = 4\n[scene]\ntype = "cap"\n[[estimators]]\nnee = true\n'
         'shadow_roulette = true\nshadow_threshold = 1e308\n',
