@@ -471,7 +471,8 @@ def from_arrays(
 
     Builds e1/e2, the unit front normals, areas, the area CDF, the emitter list and
     the light-selection pmfs/CDFs of every strategy (see the module docstring), the
-    ray offset ``eps_offset = 1e-4 * max(1, max |coordinate|)`` and the total area.
+    largest ray offset ``eps_offset = 1e-4 * max(1, max |coordinate|)`` (the offset at
+    a point p is ``triangles.eps_at(p)``, relative to |p|) and the total area.
 
     Args:
         vertices: [T, 3, 3] corners of each triangle.

@@ -101,18 +101,27 @@ camera rays of path regeneration and the harness take most of the rest.
 
 Epsilon policy (written down, tested):
 
-* A ray leaving a surface starts at ``p + eps_offset * n_side`` where ``n_side`` is the
-  geometric normal turned to the side the ray leaves towards, and
-  ``eps_offset = 1e-4 * scene_scale`` (``scene_scale`` = largest coordinate magnitude,
-  at least 1): far above float32 rounding of the hit point (~1e-7 * scale), far below
-  any feature of the scenes (the Cornell box's smallest gap is 0.01).  No acne.
+* A ray leaving a surface at ``p`` starts at ``p + eps(p) * n_side`` where ``n_side``
+  is the geometric normal turned to the side the ray leaves towards, and
+  ``eps(p) = max(EPS_REL * max(1, max_i |p_i|), EPS_FLOOR * eps_offset)``
+  (:func:`eps_at`; ``EPS_REL = 1e-4``, ``EPS_FLOOR = 1e-2``, ``eps_offset = 1e-4 *
+  scene_scale``, ``scene_scale`` = largest coordinate magnitude, at least 1): relative
+  to the magnitude of the point itself, as in Mitsuba 3, far above float32 rounding
+  of the hit point (~1e-7 * |p|), far below any feature of the scenes (the Cornell
+  box's smallest gap is 0.01); the floor, 1e-6 * scene_scale, stays ten times above
+  the rounding error of a test against the scene's largest triangles (whose error
+  grows with their vertices' magnitude, ~1e-7 * scene_scale).  No acne.  Until
+  this policy, every offset was ``eps_offset``: one far-away triangle (a large
+  ground quad, coordinates 1000) made it 0.1 everywhere, rays then started beyond
+  thin gaps (a light 0.02 below a ceiling) and shadow rays ignored occluders near
+  their origin, and light leaked (6 % too bright a closed box, against Mitsuba 3).
 * The origin's own triangle (with the parallelogram it belongs to) is excluded from
   the test (``skip``), so a ray
   never re-hits the triangle it leaves even at grazing angles.
 * Barycentric tests are inclusive with a margin of 1e-6 (relative), so a ray through a
   shared edge hits one of the two triangles: no light leaks through edges.
 * A shadow ray between x and y is unoccluded when no triangle (other than the two
-  endpoints' own, where given) is hit at eps_offset < t < |y - x| - 2 eps_offset:
+  endpoints' own, where given) is hit at eps(x) < t < |y - x| - eps(x) - eps(y):
   the surfaces the endpoints lie on (and coplanar neighbours) never occlude them.
 
 References:
@@ -134,7 +143,15 @@ from mcrender.sampling import warps
 from mcrender.scenes import base
 from mcrender.types import EmitterSample, Hit, Ray
 
-__all__ = ["TriangleScene", "LIGHT_SELECTION", "intersect", "occluded", "has_bvh"]
+__all__ = [
+    "TriangleScene",
+    "LIGHT_SELECTION",
+    "EPS_REL",
+    "eps_at",
+    "intersect",
+    "occluded",
+    "has_bvh",
+]
 
 #: Light-selection strategies, in the order of the rows of ``light_cdf``.
 LIGHT_SELECTION = ("power", "uniform", "area")
@@ -166,7 +183,7 @@ class TriangleScene(NamedTuple):
     emitters: jax.Array  # int32 [E] triangle index of each light
     light_cdf: jax.Array  # [3, E] cumulative pmf per strategy (LIGHT_SELECTION order)
     light_pmf: jax.Array  # [3, T] probability of choosing triangle t as the light
-    eps_offset: jax.Array  # [] origin offset of rays leaving a surface
+    eps_offset: jax.Array  # [] largest ray offset eps(p) of the scene (see eps_at)
     total_area: jax.Array  # []
     # what rays are tested against (tables.intersection_table): P <= T primitives,
     # each a triangle or a parallelogram made of two triangles
@@ -194,6 +211,23 @@ def _dot3(a, b):
 
 
 # --- ray / triangle tests -----------------------------------------------------------
+
+
+#: Ray offsets are this times the magnitude of the point they leave (at least 1).
+EPS_REL = 1e-4
+
+#: ... and at least this fraction of ``eps_offset`` (1e-6 times the scene scale,
+#: some 17 float32 ulps of the largest coordinate, ten times the rounding error of a
+#: ray-triangle test against the scene's largest triangles: no acne on them).
+EPS_FLOOR = 1e-2
+
+
+def eps_at(scene: TriangleScene, point):
+    """The ray offset at ``point`` ([..., 3]): ``EPS_REL * max(1, max_i |p_i|)``, at
+    least ``EPS_FLOOR * eps_offset`` (see "Epsilon policy" in the module docstring)."""
+    a = jnp.abs(jnp.asarray(point, jnp.float32))
+    m = jnp.maximum(jnp.maximum(a[..., 0], a[..., 1]), a[..., 2])
+    return jnp.maximum(EPS_REL * jnp.maximum(1.0, m), EPS_FLOOR * scene.eps_offset)
 
 
 def _rows(scene: TriangleScene, multiple: int = 1):
@@ -429,16 +463,17 @@ def _bvh_nearest_batch(scene: TriangleScene, origin, direction, skip):
 def _bvh_occluded_batch(scene: TriangleScene, origin, direction, t_max, skip_p, skip_q):
     o = tuple(origin[:, k] for k in range(3))
     w = tuple(direction[:, k] for k in range(3))
-    t_min = scene.eps_offset
+    t_min = eps_at(scene, origin)
 
     def step(row, is_prim, lanes, blocked):
         t, hit, _, _ = _test(row, lanes["o"], lanes["d"])
         here = row[_PRIM].astype(jnp.int32)
-        hit = hit & (t > t_min) & (t < lanes["t_max"])
+        hit = hit & (t > lanes["t_min"]) & (t < lanes["t_max"])
         hit = hit & (here != lanes["skip_p"]) & (here != lanes["skip_q"])
         return blocked | (is_prim & hit)
 
-    lanes = {"o": o, "d": w, "t_max": t_max, "skip_p": skip_p, "skip_q": skip_q}
+    lanes = {"o": o, "d": w, "t_min": t_min, "t_max": t_max, "skip_p": skip_p,
+             "skip_q": skip_q}
     init = jnp.zeros(origin.shape[0], bool)
     return _walk(scene, lanes, init, step, lambda lanes, c: lanes["t_max"],
                  more=lambda c: ~c)  # fmt: skip
@@ -489,8 +524,8 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     d = q - p
     dist = jnp.sqrt(_dot3(d, d))
     direction = d / jnp.where(dist > 0.0, dist, 1.0)
-    eps = scene.eps_offset
-    t_max = dist - 2.0 * eps
+    eps = eps_at(scene, p)
+    t_max = dist - eps - eps_at(scene, q)
     skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
     if has_bvh(scene):
         return _bvh_occluded_ray(scene, p, direction, t_max, skip_p, skip_q)
@@ -556,7 +591,7 @@ def _emitter_pdf_area(scene: TriangleScene, hit: Hit, ref_point, selection="powe
 
 def _spawn(scene: TriangleScene, point, normal, direction):
     side = jnp.where(_dot3(normal, direction) >= 0.0, 1.0, -1.0)
-    return point + (side * scene.eps_offset) * normal
+    return point + (side * eps_at(scene, point)) * normal
 
 
 def _total_area(scene: TriangleScene):

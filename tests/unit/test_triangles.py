@@ -115,6 +115,79 @@ def test_spawned_rays_do_not_self_intersect():
         assert not bool(hit.valid) or int(hit.prim) >= 2
 
 
+def thin_gap(far, accel="auto"):
+    """A floor (z = 0, faces +z) with a panel 0.02 above it (faces -z), and, with
+    ``far``, one quad far away (coordinates up to ``far``) that no ray here reaches."""
+    v = quad([-1, -1, 0], [2, 0, 0], [0, 2, 0]) + quad(
+        [-0.5, 0.5, 0.02], [1, 0, 0], [0, -1, 0]
+    )
+    if far:
+        v += quad([-far, -far, -50], [2 * far, 0, 0], [0, 2 * far, 0])
+    n = len(v)
+    return mesh.from_arrays(np.array(v), np.full((n, 3), 0.5), np.zeros((n, 3)),
+                            accel=accel)  # fmt: skip
+
+
+@pytest.mark.parametrize("accel", ["dense", "bvh"])
+@pytest.mark.parametrize("far", [0.0, 1000.0])
+def test_ray_offsets_are_local_not_scene_wide(far, accel):
+    """The offset of a ray leaving a point scales with that point's magnitude (as in
+    Mitsuba 3), not with the scene's largest coordinate: a quad at 1000 units made
+    every offset 0.1, so a ray leaving the floor started above a panel 0.02 over it
+    and a shadow ray ignored it (light leaked under the panel)."""
+    scene = thin_gap(far, accel)
+    assert triangles.has_bvh(scene) == (accel == "bvh")
+    p = jnp.array([0.1, 0.2, 0.0])
+    n = jnp.array([0.0, 0.0, 1.0])
+    for d in ([0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [0.0, -0.9, 0.1]):
+        d = jnp.array(d) / np.linalg.norm(d)
+        o = ops(scene).spawn(scene, p, n, d)
+        hit = triangles.intersect(scene, Ray(o, d))
+        assert bool(hit.valid) and int(hit.prim) in (2, 3)  # the panel's back
+        np.testing.assert_allclose(float(hit.t) * float(d[2]), 0.02, atol=2e-3)
+        q = p + 0.5 * d
+        assert not bool(ops(scene).visible(scene, p, q))
+        assert bool(triangles.occluded(scene, p, q))
+    # beside the panel the floor sees up, and sees the far corner of the room
+    p2 = jnp.array([0.8, 0.8, 0.0])
+    assert bool(ops(scene).visible(scene, p2, p2 + jnp.array([0.0, 0.0, 1.0])))
+
+
+def test_closed_box_render_ignores_geometry_outside_it():
+    """Transport inside a closed box cannot depend on a quad outside it: the path
+    tracer's image of the box (a light 0.02 below its ceiling, a block on its floor)
+    is the same, to float32 noise, with a ground quad 1000 units wide outside
+    (deterministic: same seed; with the scene-wide offset of 0.1 it was 6 % brighter)."""
+    from mcrender import termination
+    from mcrender.estimators import path
+    from mcrender.render import render
+    from mcrender.scenes.camera import Camera
+
+    def box(lo, hi):
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        dx, dy, dz = np.diag(hi - lo)
+        f = quad(lo, dy, dx) + quad(lo + dz, dx, dy) + quad(lo, dx, dz)
+        f += quad(lo + dy, dz, dx) + quad(lo, dz, dy) + quad(lo + dx, dy, dz)
+        return np.array(f)  # normals outward
+
+    room = box([-1, 0, -1], [1, 2, 1])[:, [0, 2, 1]]  # normals inward
+    light = np.array(quad([-0.2, 1.98, -0.2], [0.4, 0, 0], [0, 0, 0.4]))  # faces -y
+    block = box([-0.5, 0, -0.4], [0.1, 0.8, 0.2])
+    ground = np.array(quad([-1000, -1, 1000], [2000, 0, 0], [0, 0, -2000]))
+    cam = Camera((0.6, 1.5, 0.95), (-0.3, 0.6, -0.7), (0, 1, 0), 70.0, 8, 6)
+    est = path.build(path.PathOptions(nee=True))
+    params = path.PathParams(termination.ThroughputRoulette(5, 0.95))
+    means = []
+    for parts in ([room, light, block], [room, light, block, ground]):
+        v = np.concatenate(parts)
+        alb = np.full((len(v), 3), 0.9)
+        em = np.zeros((len(v), 3))
+        em[len(room) : len(room) + 2] = [12.0, 10.0, 8.0]
+        img = render(est, mesh.from_arrays(v, alb, em), cam, params, 256, seed=3)
+        means.append(img.rgb.mean(axis=(0, 1)))
+    np.testing.assert_allclose(means[1], means[0], rtol=2e-3)
+
+
 # --- parallelograms and a float64 reference ----------------------------------------
 
 
