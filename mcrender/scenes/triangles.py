@@ -115,9 +115,12 @@ Epsilon policy (written down, tested):
   ground quad, coordinates 1000) made it 0.1 everywhere, rays then started beyond
   thin gaps (a light 0.02 below a ceiling) and shadow rays ignored occluders near
   their origin, and light leaked (6 % too bright a closed box, against Mitsuba 3).
-* The origin's own triangle (with the parallelogram it belongs to) is excluded from
-  the test (``skip``), so a ray
-  never re-hits the triangle it leaves even at grazing angles.
+* ``intersect`` and ``occluded`` can also exclude a triangle (with the parallelogram
+  it belongs to) from the test (``skip``, ``skip_p``/``skip_q``), for a caller that
+  knows the triangle a ray leaves.  The estimators' scene operations (``ops.intersect``,
+  ``ops.visible``) do not pass it: the offset above alone keeps a ray off the
+  surface it leaves (``tests/unit/test_triangles.py`` spawns rays at grazing angles
+  from large and tilted triangles, and none re-hits its own).
 * Barycentric tests are inclusive with a margin of 1e-6 (relative), so a ray through a
   shared edge hits one of the two triangles: no light leaks through edges.
 * A shadow ray between x and y is unoccluded when no triangle (other than the two

@@ -157,7 +157,8 @@ def test_closed_box_render_ignores_geometry_outside_it():
     """Transport inside a closed box cannot depend on a quad outside it: the path
     tracer's image of the box (a light 0.02 below its ceiling, a block on its floor)
     is the same, to float32 noise, with a ground quad 1000 units wide outside
-    (deterministic: same seed; with the scene-wide offset of 0.1 it was 6 % brighter)."""
+    (deterministic: same seed; with the scene-wide offset of 0.1 it was 6 %
+    brighter)."""
     from mcrender import termination
     from mcrender.estimators import path
     from mcrender.render import render
@@ -280,3 +281,50 @@ def test_intersection_and_visibility_agree_with_float64(pair_quads):
     clear = (t_seg > dist - eps) | (t_seg < 2 * eps)
     certain = np.abs(t_seg - dist) > 4 * eps
     np.testing.assert_array_equal(np.asarray(blocked)[certain], ~clear[certain])
+
+
+@pytest.mark.parametrize("scale", [10.0, 1e5])
+def test_rays_leave_large_tilted_triangles_without_acne(scale):
+    """Rays spawned at grazing angles from a tilted quad of half-width ``scale`` never
+    re-hit it, and shadow rays between it and points off it are not occluded by it
+    (both ways): the offset floor
+    (``EPS_FLOOR``) stays above the rounding of a test against so large a triangle
+    (a purely per-point offset re-hit it with 3 rays in 4 at 1e5)."""
+    rng = np.random.default_rng(0)
+    n = np.array([0.3, 1.0, 0.45]) / np.linalg.norm([0.3, 1.0, 0.45])
+    a = np.cross(n, [0.2, 0.1, 1.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    c = -scale * (a + b)
+    big = quad(c, 2 * scale * a, 2 * scale * b)
+    if np.dot(np.cross(big[0][1] - big[0][0], big[0][2] - big[0][0]), n) < 0:
+        big = [t[[0, 2, 1]] for t in np.asarray(big)]
+    light = [np.array([[0, 10, 0], [1, 10, 0], [0, 10, 1]], float) * scale]  # no ray's
+    v = np.array(list(big) + light)
+    emission = np.array([[0, 0, 0]] * 2 + [[1, 1, 1]], float)
+    for accel in ("dense", "bvh"):
+        s = mesh.from_arrays(v, np.full((3, 3), 0.5), emission, accel=accel)
+        m = 4096
+        for spread in (1.0, 0.5 * scale):
+            uv = rng.uniform(-spread, spread, (m, 2))
+            p = (uv[:, :1] * a + uv[:, 1:] * b).astype(np.float32)
+            cos = rng.uniform(0, 1, m) ** 4  # many grazing directions
+            phi = rng.uniform(0, 2 * np.pi, m)
+            sin = np.sqrt(1 - cos**2)
+            d = (np.cos(phi)[:, None] * sin[:, None] * a
+                 + np.sin(phi)[:, None] * sin[:, None] * b
+                 + cos[:, None] * n).astype(np.float32)  # fmt: skip
+            normals = np.tile(n.astype(np.float32), (m, 1))
+
+            def leave(p, normal, d, s=s):
+                return triangles.intersect(s, Ray(ops(s).spawn(s, p, normal, d), d))
+
+            hit = jax.jit(jax.vmap(leave))(p, normals, d)
+            assert not np.any(np.asarray(hit.valid) & (np.asarray(hit.prim) < 2))
+            # shadow rays off the surface (not grazing: along a ray at cosine c the
+            # rounding of the point is 1/c times larger in t than off the plane)
+            q = p + d * rng.uniform(0.1, 3.0, (m, 1)) * spread
+            q = np.where(cos[:, None] > 0.1, q, p + n * spread).astype(np.float32)
+            blocked = jax.jit(jax.vmap(lambda p, q, s=s: triangles.occluded(s, p, q)))
+            assert not np.any(np.asarray(blocked(p, q)))
+            assert not np.any(np.asarray(blocked(q, p)))
