@@ -11,8 +11,9 @@ chooses (``accel = "auto"``: the dense loop below ``tables.BVH_FROM`` primitives
 BVH above), the path tracer with NEE and ``ThroughputRoulette(5, 0.95)``, box filter,
 the room's camera at ``--size``².  Mitsuba gets the same triangles, grouped by
 material and written as PLY files to a temporary folder (flat shading), diffuse
-BSDFs made two-sided (mcrender's diffuse surfaces reflect on both sides), area
-emitters on the emitting triangles, the same camera and filter, and its ``path``
+BSDFs one-sided as mcrender's (black seen from the back, as Mitsuba's ``diffuse``;
+the tessellated objects are closed and the room is seen from inside), area emitters
+on the emitting triangles, the same camera and filter, and its ``path``
 integrator (max_depth -1, rr_depth 5: NEE with MIS, throughput roulette), with its
 own BVH (Embree-like, built by Dr.Jit).  Both run in this process: a warm-up each,
 then ``--repeats`` interleaved rounds; medians of paths/s and their ratio, and the
@@ -65,11 +66,8 @@ def mitsuba_scene(mi, v, albedo, emission, folder: Path, size: int):
         shape = {"type": "ply", "filename": str(file), "face_normals": True}
         rho, e = key[:3], key[3:]
         shape["bsdf"] = {
-            "type": "twosided",
-            "bsdf": {
-                "type": "diffuse",
-                "reflectance": {"type": "rgb", "value": rho.tolist()},
-            },
+            "type": "diffuse",  # one-sided, as mcrender's Lambertian surfaces
+            "reflectance": {"type": "rgb", "value": rho.tolist()},
         }
         if np.any(e > 0):
             shape["emitter"] = {
