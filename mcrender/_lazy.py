@@ -7,8 +7,9 @@ study, the variance fit) pays for it when used, the rest never (the bias tests o
 ``mcrender run`` use :mod:`mcrender.stats.distributions`).
 
 ``matplotlib.pyplot`` (0.4-0.6 s, :data:`mcrender.io.plots.plt`) is needed only when
-a study draws its figures, at the end of a run: :meth:`LazyModule.prefetch` imports
-it on a thread while the run computes (XLA executes outside the GIL).
+a study draws its figures: ``mcrender test`` (which draws none) no longer imports it.
+(Importing it on a thread while a run computes did not pay: the import competes
+with the run for the two cores and the GIL; ``benchmarks/README.md``.)
 """
 
 from __future__ import annotations
@@ -44,22 +45,6 @@ class LazyModule:
         if module is None:
             module = self._load()
         return getattr(module, attribute)
-
-    def prefetch(self) -> None:
-        """Import the module on a thread now; a first use waits for it.  An import
-        that fails there is left for the first use to raise.  (Not a daemon thread:
-        a process that ends early waits for the import rather than stopping it
-        half-way, which could leave the interpreter's shutdown a lock held.)"""
-        if self._module is not None:
-            return
-
-        def load():
-            try:
-                self._load()
-            except Exception:  # noqa: BLE001 - the first use raises it again
-                pass
-
-        threading.Thread(target=load, name=f"import {self._name}").start()
 
     def __repr__(self) -> str:
         return f"<lazy module {self._name!r}>"

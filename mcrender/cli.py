@@ -718,13 +718,12 @@ def _run(args) -> int:
     from tqdm import tqdm
 
     from mcrender import config, studies
-    from mcrender.io import plots, results
+    from mcrender.io import results
 
     cfg = studies.load(args.config).with_overrides(args.samples, args.seed)
     study = studies.build(cfg)
     out_dir = args.out if args.out is not None else Path("runs") / cfg.name
     results.check_output_dir(out_dir, "output folder")  # before any work
-    plots.plt.prefetch()  # for the figures, while the study computes
     job = _Job(args, "run", out_dir, config.to_toml(cfg.raw), cfg.seed, partial=True)
     with (
         tqdm(
@@ -812,7 +811,7 @@ def _calibrate(args) -> int:
     from tqdm import tqdm
 
     from mcrender import config, studies
-    from mcrender.io import plots, results
+    from mcrender.io import results
     from mcrender.studies import calibration
 
     cfg = studies.load(args.config)
@@ -824,7 +823,6 @@ def _calibrate(args) -> int:
         raise _BadInput(str(err)) from None
     out_dir = args.out if args.out is not None else Path("runs/calibrate") / cfg.name
     results.check_output_dir(out_dir, "output folder")  # before any work
-    plots.plt.prefetch()
     for warning in warnings:
         print(f"mcrender: warning: {warning}", file=sys.stderr)
     study = calibration.Calibration(
@@ -862,9 +860,6 @@ def _compare(args) -> int:
     results.check_output_dir(args.out, "--out")  # before any work
     a = exr.read_exr(args.image)
     b = exr.read_exr(args.reference)
-    # for the p-value map, while the tests run (not during the reads: an EXR read
-    # captures what the OpenEXR library writes to file descriptor 2)
-    plots.plt.prefetch()
     if a.stderr is None:
         raise _BadInput(
             f"{args.image}: no stderr.R/G/B channels (render it with mcrender with 2 "

@@ -24,8 +24,8 @@ def _agg() -> None:
     matplotlib.use("Agg")  # files only: no display is needed, none is looked for
 
 
-#: ``matplotlib.pyplot`` with the Agg backend, imported when first used (0.4-0.6 s:
-#: commands that draw call ``plt.prefetch()`` before they compute).
+#: ``matplotlib.pyplot`` with the Agg backend, imported when first used (0.4-0.6 s,
+#: which commands that draw nothing no longer pay).
 plt = LazyModule("matplotlib.pyplot", setup=_agg)
 
 #: Tallest figure a study draws (inches): matplotlib refuses images of 2^16 pixels

@@ -1,10 +1,9 @@
-"""``mcrender._lazy``: modules imported on first use, or on a thread ahead of it."""
+"""``mcrender._lazy``: modules imported on first use."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
-import threading
 
 import pytest
 
@@ -21,38 +20,6 @@ def test_a_lazy_module_imports_at_its_first_attribute_read() -> None:
     assert calls == ["setup"]
     with pytest.raises(AttributeError):
         lazy.__wrapped__  # noqa: B018 - dunder reads never import
-
-
-def test_prefetch_imports_on_a_thread_and_a_first_use_waits_for_it() -> None:
-    started, release = threading.Event(), threading.Event()
-
-    def slow_setup():
-        started.set()
-        assert release.wait(10)
-
-    lazy = LazyModule("textwrap", setup=slow_setup)
-    lazy.prefetch()
-    assert started.wait(10)  # the thread is inside the import
-    assert lazy._module is None
-    got = []
-    user = threading.Thread(target=lambda: got.append(lazy.dedent(" a")))
-    user.start()
-    user.join(0.2)
-    assert user.is_alive()  # the first use waits for the prefetch
-    release.set()
-    user.join(10)
-    assert got == ["a"]
-    lazy.prefetch()  # loaded: nothing more to do
-
-
-def test_a_failed_prefetch_is_raised_by_the_first_use() -> None:
-    lazy = LazyModule("mcrender_no_such_module")
-    lazy.prefetch()
-    for thread in threading.enumerate():
-        if thread.name == "import mcrender_no_such_module":
-            thread.join(10)
-    with pytest.raises(ModuleNotFoundError, match="mcrender_no_such_module"):
-        lazy.anything  # noqa: B018
 
 
 def test_the_studies_do_not_import_pyplot_until_they_draw() -> None:
