@@ -52,6 +52,7 @@ import concurrent.futures
 import contextlib
 import contextvars
 import functools
+import math
 import os
 import threading
 import time
@@ -954,8 +955,9 @@ def _check_plan(n_tasks: int, n: int, n_queries: int) -> None:
     try:
         limits.check_memory(
             n_tasks * TASK_BYTES,
-            f"samples: {n} samples of {n_queries} quer{'y' if n_queries == 1 else 'ies'}"
-            f" make {n_tasks:,} chunks, whose plan needs",
+            f"samples: {n} samples of {n_queries} "
+            f"quer{'y' if n_queries == 1 else 'ies'} make {n_tasks:,} chunks, whose "
+            "plan needs",
         )
     except ValueError as err:
         raise RunTooLarge(str(err)) from None
@@ -1318,7 +1320,7 @@ def run(
         if sess.store is None
         else _fingerprint(estimator, scene, rays, params, n, seed, record_depth, plan)
     )
-    call, stored, current = sess._begin(fingerprint)
+    call, stored, current = _stored(sess, fingerprint, n_queries, record_depth)
     if stored is not None:
         if on_chunk is not None:
             on_chunk(n_queries * n)
@@ -1328,9 +1330,8 @@ def run(
     n_blocks = -(-n_queries // qb)
     first, fold, busy, before = 0, _Fold(n_blocks), [], 0.0
     if current is not None:
-        first, before = int(current["done"]), float(current["seconds"])
-        fold = _Fold.from_arrays(n_blocks, sess.arrays, "current.")
-        busy = list(np.asarray(sess.arrays["current.busy"], np.float64))
+        first, before, fold, busy = _resumed(current, sess.arrays, tasks, n_blocks, qb,
+                                             record_depth)  # fmt: skip
         if on_chunk is not None:
             on_chunk(sum(t[1] * t[2] for t in tasks[:first]))
     programs = _Devices(static, tasks[0][3])
@@ -1356,6 +1357,86 @@ def run(
         sess.exchange.put(f"c{call}/result", _result_arrays(result, ""))
     sess._finish(call, fingerprint, result)
     return result
+
+
+#: What a damaged or edited checkpoint raises while its state is read back.
+_STATE_ERRORS = (KeyError, IndexError, TypeError, ValueError, AttributeError)
+
+
+def _damaged(err) -> CheckpointMismatch:
+    return CheckpointMismatch(
+        f"the checkpoint's state of this run is damaged ({type(err).__name__}: {err})"
+    )
+
+
+def _part_shapes(queries: int, record_depth: int, result: bool = False) -> tuple:
+    """Shapes of the (estimate, per_bounce, rays, path_length, roulette count)
+    arrays of ``queries`` queries, as :func:`_parts_arrays` stores a chunk's parts
+    (per_bounce is the estimate itself for ``record_depth`` 1) or, with ``result``,
+    a :class:`RunResult` (per_bounce always [Q, K, 4])."""
+    fields = len(mom.Moments._fields)
+    per_bounce = (fields, queries, record_depth, 4) if record_depth > 1 or result else (
+        fields, queries, 4)  # fmt: skip
+    return ((fields, queries, 4), per_bounce, (fields, queries), (fields, queries),
+            (queries,))  # fmt: skip
+
+
+def _check_parts(arrays, key: str, shapes: tuple) -> None:
+    names = [f"{key}{i}" for i in range(_PART_MOMENTS)] + [f"{key}rr"]
+    for name, shape in zip(names, shapes, strict=True):
+        got = np.shape(arrays[name])
+        if got != shape or np.asarray(arrays[name]).dtype.kind != "f":
+            raise ValueError(f"{name} is {got}, not {shape} floats")
+
+
+def _stored(sess, fingerprint, n_queries: int, record_depth: int):
+    """:meth:`Session._begin`, its stored result checked against this call."""
+    try:
+        call, stored, current = sess._begin(fingerprint)
+        if stored is not None:
+            key = f"call{call}."
+            shapes = _part_shapes(n_queries, record_depth, result=True)
+            _check_parts(sess.arrays, key, shapes)
+            scalars = np.asarray(sess.arrays[key + "scalars"], np.float64)
+            if scalars.shape != (4,) or not np.all(np.isfinite(scalars)):
+                raise ValueError(f"{key}scalars: {scalars.tolist()}")
+        elif current is not None and not isinstance(current, dict):
+            raise TypeError(f"the current call is {type(current).__name__}")
+    except CheckpointMismatch:
+        raise
+    except _STATE_ERRORS as err:
+        raise _damaged(err) from None
+    return call, stored, current
+
+
+def _resumed(current: dict, arrays, tasks, n_blocks: int, qb: int, record_depth: int):
+    """(chunks done, seconds, fold, lane occupancies) of the stored current call,
+    checked against this run's grid: the chunks done, the merge state each block
+    must then have (:class:`_Fold`'s binary counter), the arrays' shapes."""
+    try:
+        done, seconds = current["done"], current["seconds"]
+        if isinstance(done, bool) or not isinstance(done, int) or not (
+                0 <= done <= len(tasks)):  # fmt: skip
+            raise ValueError(f"{done!r} chunks done of {len(tasks)}")
+        if isinstance(seconds, bool) or not isinstance(seconds, int | float) or not (
+                math.isfinite(seconds) and seconds >= 0):  # fmt: skip
+            raise ValueError(f"{seconds!r} seconds")
+        busy = np.asarray(arrays["current.busy"], np.float64)
+        if busy.shape != (done,) or not np.all((busy >= 0.0) & (busy <= 1.0)):
+            raise ValueError(f"lane occupancies of shape {busy.shape}")
+        fold = _Fold.from_arrays(n_blocks, arrays, "current.")
+        counts = np.bincount([t[0] for t in tasks[:done]], minlength=n_blocks)
+        shapes = _part_shapes(qb, record_depth)
+        for b, stack in enumerate(fold.stacks):
+            c = int(counts[b])
+            want = [k for k in reversed(range(c.bit_length())) if c >> k & 1]
+            if [level for level, _ in stack] != want:
+                raise ValueError(f"block {b} holds no merge of {c} chunks")
+            for j in range(len(stack)):
+                _check_parts(arrays, f"current.b{b}.{j}.", shapes)
+    except _STATE_ERRORS as err:
+        raise _damaged(err) from None
+    return done, float(seconds), fold, list(busy)
 
 
 def _merged(fold, n_queries, qb, record_depth, samples) -> dict:

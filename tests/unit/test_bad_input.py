@@ -501,12 +501,14 @@ def _compare_files(root: Path) -> dict:
     deep = root / "deep.exr"
     exr.write_exr(deep, np.ones((4, 4, 3)), stderr=np.full((4, 4, 3), 0.1))
     header = OpenEXR.File(str(deep)).header()
-    header["mcrender"] = '{"schema": 1, "attributes": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    nested = "[" * 100_000 + "]" * 100_000
+    header["mcrender"] = '{"schema": 1, "attributes": ' + nested + "}"
     deep_rgb = {c: np.ones((4, 4), np.float32) for c in
                 ("R", "G", "B", "stderr.R", "stderr.G", "stderr.B")}  # fmt: skip
     OpenEXR.File(header, deep_rgb).write(str(deep))
     return {
-        "truncated in the pixel data": ([root / "cut.exr", good], "cut.exr: corrupt or"),
+        "truncated in the pixel data": ([root / "cut.exr", good],
+                                        "cut.exr: corrupt or"),  # fmt: skip
         "corrupt pixel data": ([root / "flipped.exr", good], "flipped.exr: corrupt or"),
         "attribute nested too deeply": ([deep, good], "deep.exr: malformed"),
         "mismatched sizes": ([good, small], "small.exr"),

@@ -101,6 +101,61 @@ def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(tmp_path):
         harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 500, seed=6, lanes=64)
 
 
+def test_a_damaged_state_of_this_run_is_refused_not_merged(tmp_path):
+    """A checkpoint of this very run (its identity and fingerprint match) whose
+    state was damaged or edited: chunks done beyond the grid or negative, a merge
+    state that no count of chunks gives, arrays missing or of other shapes.  Each is
+    refused (CheckpointMismatch, exit 2) before any work; before, some gave
+    tracebacks and ``done`` beyond the grid wrote results of a part of the run as if
+    complete."""
+    file = tmp_path / "c.npz"
+    # a first run stopped after three of its eight chunks: the state to damage
+    first = harness.Session(store=checkpoint.Store(file, IDENT, resume=False), every=0)
+    merged = []
+
+    def stop_after_three(samples):
+        merged.append(samples)
+        if len(merged) == 3:
+            first.deadline = 0.0
+
+    with harness.session(first), pytest.raises(harness.Stopped):
+        harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 4000, seed=5, lanes=64, chunk=500,
+                    on_chunk=stop_after_three)  # fmt: skip
+    arrays, manifest = checkpoint.from_bytes(file.read_bytes())
+    good = dict(arrays, manifest=manifest)
+    assert manifest["state"]["current"]["done"] == 3
+
+    def resume(edit_meta=None, edit_arrays=None):
+        meta2 = json.loads(json.dumps(good["manifest"]))
+        arrays2 = {k: v for k, v in good.items() if k != "manifest"}
+        if edit_meta:
+            edit_meta(meta2["state"])
+        if edit_arrays:
+            edit_arrays(arrays2)
+        file.write_bytes(checkpoint.to_bytes(arrays2, meta2))
+        resumed = checkpoint.Store(file, IDENT, resume=True)
+        with harness.session(harness.Session(store=resumed, every=0)):
+            return harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 4000, seed=5, lanes=64,
+                               chunk=500)  # fmt: skip
+
+    assert resume().n == 4000  # the stored state as it is resumes
+    keys = sorted(k for k in good if k.startswith("current.b0.0."))
+    assert keys, "the first run stored no chunk"
+    cases = [
+        (lambda m: m["current"].update(done=10**9), None, "chunks done of"),
+        (lambda m: m["current"].update(done=-1), None, "chunks done of"),
+        (lambda m: m["current"].update(seconds="x"), None, "seconds"),
+        (lambda m: m.update(current="x"), None, "damaged"),
+        (None, lambda a: a.update({"current.b0.0.level": np.asarray(7)}), "merge"),
+        (None, lambda a: a.pop("current.b0.0.0"), "KeyError"),
+        (None, lambda a: a.update({"current.b0.0.0": np.zeros((7, 3))}), "damaged"),
+        (None, lambda a: a.update({"current.busy": np.zeros((2, 2))}), "occupancies"),
+    ]
+    for edit_meta, edit_arrays, words in cases:
+        with pytest.raises(harness.CheckpointMismatch, match=words):
+            resume(edit_meta, edit_arrays)
+
+
 def test_sigkill_then_resume_gives_the_same_results(tmp_path):
     samples = 4_000_000  # 8 chunks, the programs of the other jobs
     base = _jobs.baseline(samples)
