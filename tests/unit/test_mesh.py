@@ -961,6 +961,7 @@ HOSTILE = {
     "underscore.ply": PLY_ASCII.replace("1 1 0", "1_0 1 0", 1),
     # PLY values outside their declared type, lists of negative or absurd length
     "colour_beyond_uchar.ply": PLY_ASCII.replace("255 0 51", "300 0 51"),
+    "list_negative.ply": PLY_ASCII.replace("3 0 4 1 10", "-2 0 4 1 10"),
     "index_not_whole.ply": PLY_ASCII.replace("3 0 4 1 10", "3 0 4 0.5 10"),
     "index_not_whole_binary.ply": _BINARY_PLY.replace(b"{faces}", b"1").replace(
         b"list uchar int", b"list uchar float"

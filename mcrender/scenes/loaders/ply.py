@@ -162,6 +162,8 @@ def _ply_ascii(text: bytes, elements, path: Path) -> dict[str, dict]:
                         pos += 1
                     else:
                         m = integer(tokens[pos].decode("latin-1"))
+                        if m < 0:  # the slice would step back over read words
+                            raise SceneError(f"{path}: {name} row has a list of {m}")
                         items = tokens[pos + 1 : pos + 1 + m]
                         if len(items) < m:
                             raise IndexError
