@@ -109,11 +109,14 @@ class Checker:
                 known = ", ".join(sorted(allowed))
                 self.fail(f"{prefix}{k}", f"unknown key (known keys: {known})")
 
-    def integer(self, value, key: str, minimum: int | None = None) -> int:
+    def integer(self, value, key: str, minimum: int | None = None,
+                maximum: int | None = None) -> int:  # fmt: skip
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(key, f"must be an integer, got {kind_of(value)} {value!r}")
         if minimum is not None and value < minimum:
             self.fail(key, f"must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            self.fail(key, f"must be at most {maximum:,}, got {value:,}")
         return value
 
     def number(self, value, key: str) -> float:

@@ -463,10 +463,10 @@ def _bvh_nearest_batch(scene: TriangleScene, origin, direction, skip):
     return t, jnp.where(b2 > b1, tri[1], tri[0])
 
 
-def _bvh_occluded_batch(scene: TriangleScene, origin, direction, t_max, skip_p, skip_q):
+def _bvh_occluded_batch(scene: TriangleScene, origin, direction, t_min, t_max, skip_p,
+                        skip_q):  # fmt: skip
     o = tuple(origin[:, k] for k in range(3))
     w = tuple(direction[:, k] for k in range(3))
-    t_min = eps_at(scene, origin)
 
     def step(row, is_prim, lanes, blocked):
         t, hit, _, _ = _test(row, lanes["o"], lanes["d"])
@@ -531,7 +531,7 @@ def occluded(scene: TriangleScene, p, q, skip_p=-1, skip_q=-1):
     t_max = dist - eps - eps_at(scene, q)
     skip_p, skip_q = _prim_of(scene, skip_p), _prim_of(scene, skip_q)
     if has_bvh(scene):
-        return _bvh_occluded_ray(scene, p, direction, t_max, skip_p, skip_q)
+        return _bvh_occluded_ray(scene, p, direction, eps, t_max, skip_p, skip_q)
     n = scene.rows.shape[1]
     unroll = min(2 * _UNROLL, n)
     rows = _rows(scene, unroll)

@@ -1400,8 +1400,6 @@ def _stored(sess, fingerprint, n_queries: int, record_depth: int):
             scalars = np.asarray(sess.arrays[key + "scalars"], np.float64)
             if scalars.shape != (4,) or not np.all(np.isfinite(scalars)):
                 raise ValueError(f"{key}scalars: {scalars.tolist()}")
-        elif current is not None and not isinstance(current, dict):
-            raise TypeError(f"the current call is {type(current).__name__}")
     except CheckpointMismatch:
         raise
     except _STATE_ERRORS as err:

@@ -72,7 +72,7 @@ import numpy as np
 
 import mcrender
 from mcrender import config as config_lib
-from mcrender import runner, schema, termination
+from mcrender import limits, runner, schema, termination
 from mcrender._lazy import scipy_stats
 from mcrender.estimators import area, path
 from mcrender.estimators.chains import metropolis, pss
@@ -182,11 +182,7 @@ def parse(raw: dict, source: str) -> StudyConfig:
     c.keys(m, _MCMC, "mcmc")
 
     def count(value, key: str, minimum: int) -> int:
-        # the chains' loops index steps with 32-bit integers
-        n = c.integer(value, key, minimum)
-        if n > MAX_COUNT:
-            c.fail(key, f"must be at most {MAX_COUNT:,}, got {n:,}")
-        return n
+        return c.integer(value, key, minimum, MAX_COUNT)
 
     chains = count(m.get("chains", 64), "mcmc.chains", 1)
     steps = count(m.get("steps", 20000), "mcmc.steps", 2)
@@ -258,8 +254,6 @@ TRACE_BYTES = 32
 
 def _fits(c: Checker, key: str, need: int, what: str) -> None:
     """Refuse (naming ``key``) a size whose arrays cannot fit in memory."""
-    from mcrender import limits
-
     try:
         limits.check_memory(need, f"{what} need")
     except ValueError as err:

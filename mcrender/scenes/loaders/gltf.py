@@ -430,13 +430,9 @@ def _read_gltf_document(path: Path, notes: list[str]) -> MeshData:
                 colour = _gltf_accessor(doc, buffers, attributes["COLOR_0"], path)
                 colour = colour[:, :3]  # RGBA -> RGB: alpha is ignored
             if "material" in prim:
-                m = prim["material"]
+                what = f"mesh {mesh_index} primitive {p_index}'s material"
+                m = _integer(prim["material"], what, path, len(materials))
                 if m not in cache:
-                    if not (isinstance(m, int) and 0 <= m < len(materials)):
-                        raise SceneError(
-                            f"{path}: a primitive refers to material {m!r}, "
-                            "which does not exist"
-                        )
                     cache[m] = material_values(m)
                 mat_name, base, emissive = cache[m]
             elif colour is not None:
