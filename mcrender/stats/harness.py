@@ -23,8 +23,9 @@ Throughput (the measurements behind these choices are in ``benchmarks/README.md`
 one XLA:CPU execution keeps about one core busy (its intra-op threads mostly wait), so
 the chunks of a run execute on one thread per core, ``MAX_WORKERS`` at most:
 concurrent chunks ran faster than the same chunks in turn, with less CPU time.
-Defaults: 4096 lanes (the kernel's arrays stay in a core's L2 cache; more lanes ran
-slower at record_depth 8), chunks of 2^20 samples (large enough that few lanes idle
+Defaults: 2048 lanes (the kernel's arrays stay in a core's L2 cache; more lanes ran
+slower at record_depth 8, and an image of 4096 pixels or more is then at least two
+chunks, one for each core), chunks of 2^20 samples (large enough that few lanes idle
 while the last paths of a chunk finish).
 
 Same bits on any machine (issue 14): the chunks form a grid that is a fixed function
@@ -82,7 +83,7 @@ __all__ = ["RunResult", "run", "samples", "LUMINANCE", "trace_count", "grid",
 LUMINANCE = types.LUMINANCE
 
 DEFAULT_CHUNK = 1 << 20
-DEFAULT_LANES = 1 << 12
+DEFAULT_LANES = 1 << 11
 #: Most samples per compiled call: sample offsets inside a chunk are int32.
 MAX_CHUNK = 1 << 30
 TEAM = 8
@@ -93,11 +94,12 @@ MAX_WORKERS = 8
 GRID = 8
 
 _TRACES = {"chunk": 0}
-#: Tail compaction of one-lane-per-team chunks (images, see ``_Chunk``): from this
-#: many lanes, the loop continues at these fractions of its width once the active
-#: lanes fit.  Each width is one more traced loop body (compile time).
+#: Tail compaction of one-lane-per-team chunks (images, see ``_Chunk``): a chunk of at
+#: least this many lanes runs as ``_SLICES`` slices of one loop width, each until its
+#: active lanes fit in 1/``_SLICES`` of it, then as one slice of the lanes still
+#: active: one loop program for all.
 _COMPACT_FROM = 1024
-_COMPACT_WIDTHS = (0.5, 0.125)
+_SLICES = 2
 
 
 def trace_count() -> int:
@@ -434,6 +436,39 @@ def _narrow(width: int, carry):
     )
 
 
+def _slice(slices: int, carry):
+    """``carry`` (one lane per team) as ``slices`` carries of equal width.  A last
+    slice short of lanes is padded with idle copies of the last lane, whose
+    ``index`` -1 says they hold nothing (:func:`_lane_statistics` skips them)."""
+    lanes = carry[2].shape[-1]
+    width = -(-lanes // slices)
+    padded = jnp.arange(slices * width, dtype=jnp.int32)
+    src = jnp.minimum(padded, lanes - 1)
+    real = padded < lanes
+    whole = jax.tree.map(
+        lambda x: x if x.ndim == 0 else jnp.take(x, src, axis=-1), carry
+    )
+    lane = whole[0]._replace(index=jnp.where(real, whole[0].index, -1))
+    whole = (lane, whole[1], whole[2] & real, *whole[3:])
+    return tuple(
+        jax.tree.map(
+            lambda x, i=i: x if x.ndim == 0 else x[..., i * width : (i + 1) * width],
+            whole,
+        )
+        for i in range(slices)
+    )
+
+
+def _pool(parts):
+    """The slices ``parts`` gathered into one of their width: the lanes still
+    active first (all of them fit), then finished ones."""
+    width = parts[0][2].shape[-1]
+    whole = jax.tree.map(
+        lambda *xs: xs[0] if xs[0].ndim == 0 else jnp.concatenate(xs, axis=-1), *parts
+    )
+    return _narrow(width, whole)
+
+
 class Lanes(NamedTuple):
     """Per-lane constants of a chunk's loop (gathered with the lanes on compaction)."""
 
@@ -470,18 +505,20 @@ def _host_moments(count, sums: _TeamSums, group: int) -> mom.Moments:
 
 _PROLOGUE = jax.jit(_prologue, static_argnums=(0, 1, 2, 3, 4))
 _LOOP = jax.jit(_loop, static_argnums=(0, 1, 2, 3))
-_NARROW = jax.jit(_narrow, static_argnums=0)
+_SLICE = jax.jit(_slice, static_argnums=0)
+_POOL = jax.jit(_pool)
 #: XLA:CPU options of the chunk kernel: 512-bit vectors where the CPU has them
 #: (AVX-512; faster there, the same results).
 _CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 _COMPILED: dict[Any, Any] = {}
 #: The chunk programs that :mod:`~mcrender.stats.programs` may keep on disk, with the
-#: structure of their results (a loop and a narrowing return their carry; the
-#: prologue's is found by a trace, which is cheap).
+#: structure of their results (a loop returns its carry, a pooling one of its slices;
+#: the prologue's and the slicing's are found by a trace, which is cheap).
 _OUT_TREES = {
     _PROLOGUE: None,
     _LOOP: lambda dynamic: jax.tree.structure(dynamic[-1]),
-    _NARROW: lambda dynamic: jax.tree.structure(dynamic[0]),
+    _SLICE: None,
+    _POOL: lambda dynamic: jax.tree.structure(dynamic[0][0]),
 }
 
 
@@ -572,25 +609,30 @@ def _compiled(kernel, static, dynamic, device=None):
     return program, _finish(start, [program])
 
 
-def _widths(lanes: int, team: int) -> list[int]:
-    """Loop widths of a chunk: all its lanes, then (tail compaction) narrower ones."""
+def _layout(lanes: int, team: int) -> tuple[int, int]:
+    """(loop width, slices) of a chunk of ``lanes`` lanes: all of them in one slice,
+    or (tail compaction) ``_SLICES`` slices."""
     if team != 1 or lanes < _COMPACT_FROM:
-        return [lanes]
-    return [lanes] + [int(lanes * f) for f in _COMPACT_WIDTHS]
+        return lanes, 1
+    return -(-lanes // _SLICES), _SLICES
 
 
 class _Chunk:
-    """One chunk's programs: the prologue, a loop per width, the narrowing steps.
+    """One chunk's programs: the prologue, the loop, the slicing and pooling steps.
 
     A chunk runs until its slowest lane is done.  On images the pixels' costs
     differ (up to 11x on the Cornell box: camera rays that leave the box against
     walks between its walls), so most lanes would idle through the tail.  With one
-    lane per team (a lane's statistics are its own), the lanes still active once they
-    fit in a narrower loop (``_COMPACT_WIDTHS``) are gathered into it; the statistics
-    of every lane are put back in place on the host.  The arithmetic of each lane is
-    unchanged (the results agree to float32 rounding), and the narrower loops are
-    separate programs (XLA:CPU ran a second loop in the same program far slower;
-    ``benchmarks/README.md``, "Tail compaction").
+    lane per team (a lane's statistics are its own), a chunk's lanes are cut into
+    ``_SLICES`` slices, each stepped until its active lanes fit in a ``_SLICES``-th
+    of it; the lanes still active in all of them are then gathered into one slice,
+    stepped to the end, and the statistics of every lane are put back in place on
+    the host.  Every loop is the same program (one width): one loop is traced and
+    compiled whatever the lanes, and each lane is stepped by the same machine code
+    in whichever slice it is.  (Narrower loops for the tail, one program per
+    width, cost about 2.4 s of a cold start each on two cores; two slices ran as
+    fast as a loop at full width and one at a quarter: ``benchmarks/README.md``,
+    "One loop program".)
     """
 
     def __init__(self, static, dynamic, device=None):
@@ -600,18 +642,16 @@ class _Chunk:
         self.prologue = self._compile(_PROLOGUE, static, dynamic)
         carry = self.prologue.out_info
         scene, _, _, _, first, valid, seed, params = dynamic
-        lanes = carry[2].shape[-1]
-        self.widths = _widths(lanes, team)
-        self.loops, self.narrows = [], []
-        loop_static = (estimator, record_depth, group, team)
-        for level, width in enumerate(self.widths):
-            if level:
-                self.narrows.append(self._compile(_NARROW, (width,), (carry,)))
-                carry = self.narrows[-1].out_info
-            args = (scene, first, valid, seed, params, np.int32(0), carry)
-            self.loops.append(self._compile(_LOOP, loop_static, args))
-        self.compile_seconds = _finish(start, [self.prologue, *self.loops,
-                                               *self.narrows])  # fmt: skip
+        self.width, self.slices = _layout(carry[2].shape[-1], team)
+        todo = [self.prologue]
+        if self.slices > 1:
+            self.slice = self._compile(_SLICE, (self.slices,), (carry,))
+            carry = self.slice.out_info[0]
+            self.pool = self._compile(_POOL, (), ((carry,) * self.slices,))
+            todo += [self.slice, self.pool]
+        args = (scene, first, valid, seed, params, np.int32(0), carry)
+        self.loop = self._compile(_LOOP, (estimator, record_depth, group, team), args)
+        self.compile_seconds = _finish(start, [*todo, self.loop])
 
     def _compile(self, kernel, static, dynamic):
         return _prepared(kernel, static, dynamic, self.device)
@@ -620,35 +660,44 @@ class _Chunk:
         scene, _, _, _, first, valid, seed, params = dynamic
         carry = self.prologue(*dynamic)
         loop_args = (scene, first, valid, seed, params)
-        levels = _queue_widths(self, carry, loop_args)
+        levels = _queue(self, carry, loop_args)
         ((stats, counts, busy),), slots = _lane_statistics(
             levels, lambda x: np.asarray(x)[None], 1
         )
         return stats, counts, float(busy.sum()) / max(slots[0], 1.0)
 
 
-def _queue_widths(programs, carry, loop_args) -> list:
-    """Run a chunk's loops of decreasing width (narrowing between them) after its
-    prologue's ``carry``; returns per width (width, iterations before, after, lane
-    statistics, lane indices or None), device arrays all: the host reads them once
-    every program is queued.  ``programs``: a :class:`_Chunk` or :class:`_Group`."""
-    widths = programs.widths
-    levels = []
-    for level, width in enumerate(widths):
-        if level:
-            carry = programs.narrows[level - 1](carry)
-        nxt = widths[level + 1] if level + 1 < len(widths) else 0
-        before = carry[-1]
-        carry = programs.loops[level](*loop_args, np.int32(nxt), carry)
-        where = carry[0].index if level else None
-        levels.append((width, before, carry[-1], (carry[5], carry[6], carry[7]),
-                       where))  # fmt: skip
+def _queue(programs, carry, loop_args) -> list:
+    """Queue a chunk's loops after its prologue's ``carry`` (the slices, each to a
+    ``slices``-th of its width, then their pool to the end); returns per loop (its
+    width, iterations before, after, lane statistics, lane indices or None), device
+    arrays all: the host reads them once every program is queued.  ``programs``: a
+    :class:`_Chunk` or :class:`_Group`."""
+
+    def loop(stop, part):
+        before = part[-1]
+        part = programs.loop(*loop_args, np.int32(stop), part)
+        return part, (programs.width, before, part[-1], (part[5], part[6], part[7]),
+                      part[0].index)  # fmt: skip
+
+    if programs.slices == 1:
+        carry, level = loop(0, carry)
+        return [(*level[:4], None)]
+    # the prologue's (zero) statistics of every lane first: each slice's overwrite them
+    levels = [(0, carry[-1], carry[-1], (carry[5], carry[6], carry[7]), None)]
+    parts = []
+    for part in programs.slice(carry):
+        part, level = loop(programs.width // programs.slices, part)
+        parts.append(part)
+        levels.append(level)
+    levels.append(loop(0, programs.pool(tuple(parts)))[1])
     return levels
 
 
 def _lane_statistics(levels, split, size: int):
-    """The lane statistics of ``size`` chunks run together, each narrower width's
-    lanes put back in their places; and each chunk's lane-steps (slots).
+    """The lane statistics of ``size`` chunks run together, each loop's lanes put
+    back in their places (a lane index of -1 is padding); and each chunk's
+    lane-steps (slots).
 
     ``split`` maps a device array of the chunks' values to [size, one chunk's...]."""
     final = None
@@ -657,14 +706,15 @@ def _lane_statistics(levels, split, size: int):
         steps = np.asarray(after, np.int64) - np.asarray(before, np.int64)
         slots += steps.reshape(size) * width
         part = jax.tree.map(split, part)
-        if final is None:
+        if where is None:
             final = jax.tree.map(np.array, part)
         else:  # each chunk's lane statistics back in their places
             where = split(where)
 
             def put(full, new, where=where):
                 for d in range(size):
-                    full[d][..., where[d]] = new[d]
+                    real = where[d] >= 0
+                    full[d][..., where[d][real]] = new[d][..., real]
                 return full
 
             final = jax.tree.map(put, final, part)
@@ -678,7 +728,8 @@ _AXIS = "chunks"
 _STACKED = {
     _prologue: (False, True, True, True, True, True, False, False),
     _loop: (False, True, True, False, False, False, True),
-    _narrow: (True,),
+    _slice: (True,),
+    _pool: (True,),
 }
 
 
@@ -739,10 +790,10 @@ class _Group:
     Every device steps its own while_loop to its own end (no collectives), so a
     device computes what :class:`_Chunk` computes alone, bit for bit; a program
     returns when the last device is done.  Tail compaction as in :class:`_Chunk`, per
-    device: each one narrows its own lanes, and the host puts back each device's
-    lane statistics.  A call of fewer than D chunks fills the other devices with a
-    chunk of no samples (every lane idle from the start: no step), so one compiled
-    program serves any count."""
+    device: each one slices and pools its own lanes, and the host puts back each
+    device's lane statistics.  A call of fewer than D chunks fills the other
+    devices with a chunk of no samples (every lane idle from the start: no step), so
+    one compiled program serves any count."""
 
     def __init__(self, static, dynamic, devices):
         estimator, record_depth, group, n_queries, team = static
@@ -762,22 +813,21 @@ class _Group:
                                       one)  # fmt: skip
         carry = self.prologue.out_info
         one_carry = jax.eval_shape(functools.partial(_prologue, *static), *dynamic)
-        lanes = one_carry[2].shape[-1]
-        self.widths = _widths(lanes, team)
-        self.loops, self.narrows = [], []
-        loop_static = (estimator, record_depth, group, team)
-        for level, width in enumerate(self.widths):
-            if level:
-                self.narrows.append(
-                    self._compile(_narrow, (width,), (carry,), (one_carry,))
-                )
-                carry = self.narrows[-1].out_info
-                one_carry = jax.eval_shape(functools.partial(_narrow, width), one_carry)
-            args = (scene, first, ns, seed, params, np.int32(0), carry)
-            one = (None, dynamic[4], dynamic[5], None, None, None, one_carry)
-            self.loops.append(self._compile(_loop, loop_static, args, one))
-        self.compile_seconds = _finish(start, [self.prologue, *self.loops,
-                                               *self.narrows])  # fmt: skip
+        self.width, self.slices = _layout(one_carry[2].shape[-1], team)
+        todo = [self.prologue]
+        if self.slices > 1:
+            self.slice = self._compile(_slice, (self.slices,), (carry,), (one_carry,))
+            carry = self.slice.out_info[0]
+            one_carry = jax.eval_shape(functools.partial(_slice, self.slices),
+                                       one_carry)[0]  # fmt: skip
+            parts, one_parts = (carry,) * self.slices, (one_carry,) * self.slices
+            self.pool = self._compile(_pool, (), (parts,), (one_parts,))
+            todo += [self.slice, self.pool]
+        args = (scene, first, ns, seed, params, np.int32(0), carry)
+        one = (None, dynamic[4], dynamic[5], None, None, None, one_carry)
+        self.loop = self._compile(_loop, (estimator, record_depth, group, team), args,
+                                  one)  # fmt: skip
+        self.compile_seconds = _finish(start, [*todo, self.loop])
 
     def _compile(self, fn, static, dynamic, one):
         kernel = _mesh_kernel(fn, len(static), self.devices)
@@ -808,7 +858,7 @@ class _Group:
         scene, seed, params = self.shared
         first, valid = chunk[3], chunk[4]
         carry = self.prologue(scene, *chunk, seed, params)
-        levels = _queue_widths(self, carry, (scene, first, valid, seed, params))
+        levels = _queue(self, carry, (scene, first, valid, seed, params))
         outs, slots = _lane_statistics(levels, self._split, self.size)
         return [(stats, counts, float(busy.sum()) / max(slots[d], 1.0))
                 for d, (stats, counts, busy) in enumerate(outs[:k])]  # fmt: skip

@@ -3,7 +3,8 @@
 JAX's persistent compilation cache (:func:`mcrender.cli.compilation_cache`) is keyed
 by the *lowered* program, so a process that finds its programs there still traces
 and lowers every one of them first: about 1.4 s of a warm ``mcrender render
-cornell-box`` (three while-loops of the walk, one per tail-compaction width).  This
+cornell-box`` when it had three while-loops of the walk (one per tail-compaction
+width; one since).  This
 module keeps, beside it, each chunk program as a serialized :mod:`jax.export`
 artifact (StableHLO in a flatbuffer, read by :func:`jax.export.deserialize`: data,
 never pickle), under a key computed *without* tracing:

@@ -208,10 +208,14 @@ def test_time_limit_then_resume_and_the_refusals(tmp_path):
 def test_time_limit_writes_partial_results_then_resume_replaces_them(
     tmp_path, monkeypatch, capsys
 ):
-    """Two rows of 2 chunks each, stopped after the first chunk of the second row
-    (the clock is read at the start of a call and after each chunk but its last):
-    the first row is complete, the second holds half its samples, the metadata says
-    partial; ``--resume`` then writes the results of a run never stopped."""
+    """Two rows of several chunks each, stopped after the first chunk of the second
+    row (the clock is read at the start of a call and after each chunk but its
+    last): the first row is complete, the second holds one chunk of samples, the
+    metadata says partial; ``--resume`` then writes the results of a run never
+    stopped."""
+    _, per_chunk, _, _ = harness.grid(1, 300000)
+    chunks = -(-300000 // per_chunk)
+    assert chunks >= 2
     text = _jobs.CONFIG.replace("q = [0.3]", "q = [0.3, 0.6]")
     conf = tmp_path / "two.toml"
     conf.write_text(text)
@@ -219,7 +223,9 @@ def test_time_limit_writes_partial_results_then_resume_replaces_them(
     assert whole.returncode == 0, whole.stderr
     out = tmp_path / "out"
     checks = iter(range(100))
-    monkeypatch.setattr(harness.Session, "_late", lambda self: next(checks) >= 3)
+    # row 0: looks 0 .. chunks - 1; row 1: look chunks, then one after its first chunk
+    monkeypatch.setattr(harness.Session, "_late",
+                        lambda self: next(checks) >= chunks + 1)  # fmt: skip
     status = cli.main(["run", str(conf), "--out", str(out), "-q",
                        "--time-limit", "1000"])  # fmt: skip
     monkeypatch.undo()
@@ -228,13 +234,13 @@ def test_time_limit_writes_partial_results_then_resume_replaces_them(
     assert "--resume" in captured.err and "partial" in captured.err
     assert "PARTIAL" in captured.out
     rows = _jobs.rows(out / "results.csv")
-    assert [int(r["n"]) for r in rows] == [300000, 150000]
+    assert [int(r["n"]) for r in rows] == [300000, per_chunk]
     assert rows[0] == _jobs.rows(tmp_path / "whole" / "results.csv")[0]
-    assert rows[1]["verdict"].startswith("PARTIAL (150000 of 300000 samples")
+    assert rows[1]["verdict"].startswith(f"PARTIAL ({per_chunk} of 300000 samples")
     meta = results.read_json(out / "results.json")["metadata"]
     assert meta["partial"] is True and meta["rows_total"] == 2
     assert [r["samples_asked"] for r in meta["rows_held"]] == [300000, 300000]
-    assert [r["samples"] for r in meta["rows_held"]] == [300000, 150000]
+    assert [r["samples"] for r in meta["rows_held"]] == [300000, per_chunk]
     saved = checkpoint.checkpoint_path(out)
     assert saved.exists()
     done = _jobs.mcrender("run", conf, "--out", out, "-q", "--resume")

@@ -2,10 +2,11 @@
 program is compiled once for all the devices, and a run on 2 CPU devices
 (``JAX_NUM_CPU_DEVICES=2``, in a subprocess) merges to the bits of a run on 1.
 
-The run has tail compaction (one lane per query, 1024 lanes: a prologue, 3 loops and
-2 narrowing programs), 9 chunks (an odd count: the last group of 2 is filled with an
-idle chunk) of unequal sizes (the last block has fewer queries, the last samples
-are fewer), and is run both on one thread and with two groups at once.
+The run has tail compaction (one lane per query, 1025 lanes: a prologue, the loop, the
+slicing and the pooling programs; slices of 513 lanes, the last one padded), 9 chunks
+(an odd count: the last group of 2 is filled with an idle chunk) of unequal sizes
+(the last block has fewer queries, the last samples are fewer), and is run both on
+one thread and with two groups at once.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from mcrender.sampling import streams
 from mcrender.stats import harness
 from mcrender.types import Estimator, Ray, StepOutput
 
-Q, N, LANES = 2 * 1024 + 300, 97, 1024
+Q, N, LANES = 2 * 1025 + 300, 97, 1025
 FIELDS = ("estimate", "per_bounce", "rays", "path_length")
 
 SCRIPT = """
@@ -82,7 +83,7 @@ def arrays(res: harness.RunResult, prefix: str = "") -> dict[str, np.ndarray]:
 def test_the_grid_has_an_odd_count_of_unequal_compacted_chunks():
     qb, sc, group, team = harness.grid(Q, N, lanes=LANES)
     assert (qb, group, team) == (LANES, 1, 1)
-    assert len(harness._widths(qb * group, team)) == 3
+    assert harness._layout(qb * group, team) == (513, 2)
     blocks, chunks = -(-Q // qb), -(-N // sc)
     assert (blocks * chunks) % 2 == 1 and Q % qb and N % sc
 
@@ -98,10 +99,10 @@ def test_two_devices_compile_once_and_merge_to_the_bits_of_one(tmp_path, monkeyp
     one = arrays(run_once())  # meanwhile, on this process's one device
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    # a prologue, 3 loop widths, 2 narrowing steps: once each, on 1 device or 2
-    assert len(harness._COMPILED) == 6
+    # a prologue, the loop, slicing and pooling: once each, on 1 device or 2
+    assert len(harness._COMPILED) == 4
     two = np.load(out)
-    assert int(two["compiled"]) == 6
+    assert int(two["compiled"]) == 4
     for key, value in one.items():
         np.testing.assert_array_equal(two[key], value, err_msg=key)
         np.testing.assert_array_equal(two["pool." + key], value, err_msg=key)

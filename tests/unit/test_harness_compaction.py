@@ -2,9 +2,11 @@
 lanes.
 
 A chunk with one lane per query (an image at low spp) runs until its slowest lane is
-done; the lanes still active are gathered into narrower loops.  Checked on a 32x32
-Cornell box image at 1024 lanes: every statistic agrees with the uncompacted run and
-with the single-sample path (``harness.samples``), and the lanes are busier.
+done; its lanes are cut into slices, and those still active once each slice is
+mostly done are gathered into one.  Checked on a 32x32 Cornell box image at 1024
+lanes, and at 1025 (the last slice padded): every statistic agrees with the
+uncompacted run and with the single-sample path (``harness.samples``), and the lanes
+are busier.
 """
 
 from __future__ import annotations
@@ -23,18 +25,28 @@ def setup():
     return cornell_case(SIZE)
 
 
-def _run(setup, compact: bool, monkeypatch):
+def _run(setup, compact: bool, monkeypatch, lanes=LANES):
     est, scene, rays, params = setup
     monkeypatch.setattr(harness, "_COMPACT_FROM", 1024 if compact else 10**9)
     return harness.run(est, scene, rays, params, SPP, seed=9, record_depth=3,
-                       lanes=LANES)  # fmt: skip
+                       lanes=lanes)  # fmt: skip
 
 
-def test_compaction_keeps_every_statistic(setup, monkeypatch):
-    assert harness._widths(LANES, 1) == [LANES, LANES // 2, LANES // 8]
-    assert harness._widths(LANES, 8) == [LANES]  # teams share samples: never
-    on = _run(setup, True, monkeypatch)
-    off = _run(setup, False, monkeypatch)
+def test_the_layout_of_a_chunk():
+    slices = harness._SLICES
+    assert slices > 1
+    assert harness._layout(LANES, 1) == (LANES // slices, slices)
+    assert harness._layout(LANES + 1, 1) == (LANES // slices + 1, slices)  # padded
+    assert harness._layout(LANES, 8) == (LANES, 1)  # teams share samples: never
+    assert harness._layout(LANES - 1, 1) == (LANES - 1, 1)  # too few lanes
+
+
+@pytest.mark.parametrize("lanes", [LANES, LANES + 1])
+def test_compaction_keeps_every_statistic(setup, monkeypatch, lanes):
+    if lanes > LANES:  # 33x33: a chunk of 1025 lanes (its last slice padded), one of 64
+        setup = cornell_case(SIZE + 1)
+    on = _run(setup, True, monkeypatch, lanes)
+    off = _run(setup, False, monkeypatch, lanes)
     assert on.lane_occupancy > off.lane_occupancy + 0.05
     for name in ("estimate", "per_bounce", "rays", "path_length"):
         a, b = getattr(on, name), getattr(off, name)

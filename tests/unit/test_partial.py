@@ -34,8 +34,16 @@ def _main(monkeypatch, k: int | None, argv) -> int:
         return cli.main([str(a) for a in argv])
 
 
-# 8x8 pixels at 4096 spp: the grid splits the samples in two chunks of 2048
-RENDER = ["render", "cornell-box", "--spp", 4096, "--width", 8, "--height", 8, "-q"]
+# 8x8 pixels at 2048 spp: the grid splits the samples in two chunks of 1024
+# (test_the_images_here_run_as_two_chunks)
+RENDER = ["render", "cornell-box", "--spp", 2048, "--width", 8, "--height", 8, "-q"]
+
+
+def test_the_images_here_run_as_two_chunks():
+    """What the counts of the tests below assume: 64 pixels at 2048 spp are two
+    chunks of 1024 samples of every pixel (the default lanes decide it)."""
+    qb, sc, _, _ = harness.grid(64, 2048)
+    assert (qb, sc) == (64, 1024)
 
 
 def test_a_render_stopped_at_its_time_limit_writes_a_partial_image(
@@ -47,14 +55,14 @@ def test_a_render_stopped_at_its_time_limit_writes_a_partial_image(
     assert _main(monkeypatch, 1, [*RENDER, "-o", out]) == cli.EXIT_INCOMPLETE
     captured = capsys.readouterr()
     assert "partial image" in captured.err and "--resume" in captured.err
-    assert "PARTIAL: 131072 of 262144 samples" in captured.out
+    assert "PARTIAL: 65536 of 131072 samples" in captured.out
     part, full = exr.read_exr(out), exr.read_exr(whole)
     assert "samples" not in full.channels and "partial" not in full.attributes
-    np.testing.assert_array_equal(part.channels["samples"], 2048)
+    np.testing.assert_array_equal(part.channels["samples"], 1024)
     assert part.channels["samples"].dtype == np.uint32
     attrs = part.attributes
-    assert attrs["partial"] is True and attrs["spp"] == 2048
-    assert (attrs["spp_asked"], attrs["samples_held"]) == (4096, 131072)
+    assert attrs["partial"] is True and attrs["spp"] == 1024
+    assert (attrs["spp_asked"], attrs["samples_held"]) == (2048, 65536)
     # the first half of every pixel's samples: near the whole image, not equal.
     # A fixed-seed check, not a hypothesis test: the half is a subset of the whole,
     # so z is at most ~0.7 of a z between independent images; |z| < 6 for all 192
@@ -78,7 +86,7 @@ def test_a_render_stopped_at_its_time_limit_writes_a_partial_image(
 IMAGES = """
 name = "images"
 seed = 3
-samples = 4096
+samples = 2048
 record_depth = 2
 
 [scene]
@@ -105,14 +113,14 @@ def test_run_writes_the_image_row_it_stopped_in(tmp_path, monkeypatch, capsys):
     whole = _jobs.rows(tmp_path / "whole" / "results.csv")
     rows = _jobs.rows(out / "results.csv")
     assert rows[0] == whole[0] and len(rows) == 2
-    assert rows[1]["n"] == "2048"
-    assert rows[1]["verdict"].startswith("PARTIAL (131072 of 262144 samples")
+    assert rows[1]["n"] == "1024"
+    assert rows[1]["verdict"].startswith("PARTIAL (65536 of 131072 samples")
     image = exr.read_exr(out / rows[1]["image"])
-    np.testing.assert_array_equal(image.channels["samples"], 2048)
+    np.testing.assert_array_equal(image.channels["samples"], 1024)
     assert "samples" not in exr.read_exr(out / rows[0]["image"]).channels
     meta = results.read_json(out / "results.json")["metadata"]
     assert meta["partial"] is True
-    assert [r["samples"] for r in meta["rows_held"]] == [4096, 2048]
+    assert [r["samples"] for r in meta["rows_held"]] == [2048, 1024]
     assert _main(monkeypatch, None, [*argv, out, "--resume"]) == 0
     assert _jobs.rows(out / "results.csv") == whole
     for row in whole:
