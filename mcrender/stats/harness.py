@@ -651,7 +651,7 @@ class _Chunk:
             todo += [self.slice, self.pool]
         args = (scene, first, valid, seed, params, np.int32(0), carry)
         self.loop = self._compile(_LOOP, (estimator, record_depth, group, team), args)
-        self.compile_seconds = _finish(start, [*todo, self.loop])
+        self.compile_seconds = _finish(start, [self.loop, *todo])  # the longest first
 
     def _compile(self, kernel, static, dynamic):
         return _prepared(kernel, static, dynamic, self.device)
@@ -827,7 +827,7 @@ class _Group:
         one = (None, dynamic[4], dynamic[5], None, None, None, one_carry)
         self.loop = self._compile(_loop, (estimator, record_depth, group, team), args,
                                   one)  # fmt: skip
-        self.compile_seconds = _finish(start, [*todo, self.loop])
+        self.compile_seconds = _finish(start, [self.loop, *todo])  # the longest first
 
     def _compile(self, fn, static, dynamic, one):
         kernel = _mesh_kernel(fn, len(static), self.devices)
@@ -1431,12 +1431,52 @@ def _part_shapes(queries: int, record_depth: int, result: bool = False) -> tuple
             (queries,))  # fmt: skip
 
 
-def _check_parts(arrays, key: str, shapes: tuple) -> None:
+def _check_parts(arrays, key: str, shapes: tuple, result: bool = False) -> None:
+    """The stored parts under ``key`` have ``shapes`` and values that samples give
+    (:func:`_check_moments`): the estimate and its terms hold the same samples, so
+    do the rays and path lengths, and the roulette count (the fraction, in a
+    ``result``) is one of the walks."""
     names = [f"{key}{i}" for i in range(_PART_MOMENTS)] + [f"{key}rr"]
     for name, shape in zip(names, shapes, strict=True):
         got = np.shape(arrays[name])
         if got != shape or np.asarray(arrays[name]).dtype.kind != "f":
             raise ValueError(f"{name} is {got}, not {shape} floats")
+    counts = [_check_moments(np.asarray(arrays[n], np.float64), n) for n in names[:-1]]
+    walks = counts[2]
+    for first, other in ((0, 1), (0, 0), (2, 3)):
+        want = counts[first].reshape(len(walks), -1)[:, :1]
+        if not np.all(counts[other].reshape(len(walks), -1) == want):
+            raise ValueError(f"{names[other]}: sample counts unlike {names[first]}'s")
+    rr = np.asarray(arrays[names[-1]], np.float64)
+    most = np.ones_like(walks) if result else walks
+    if not np.all((rr >= 0) & (rr <= most) & (result | (rr == np.floor(rr)))):
+        raise ValueError(f"{names[-1]}: walks ended by roulette that no run gives")
+
+
+def _check_moments(m: np.ndarray, name: str) -> np.ndarray:
+    """The sample counts of the stored moments ``m`` ([fields, ...], the fields of
+    :class:`Moments`), after checking what holds for any samples: whole counts of
+    at least 0, the values of no samples where the count is 0, and where the samples
+    were finite (finite min and max) a mean between them, finite higher moments
+    and m2 >= 0.  NaN or infinite samples (an estimator's own) make min or max
+    non-finite, and their moments are taken as they are."""
+    count, mean, m2, m3, m4, lo, hi = m
+    if not np.all(np.isfinite(count) & (count >= 0) & (count == np.floor(count))):
+        raise ValueError(f"{name}: sample counts that are not whole numbers >= 0")
+    empty = count == 0
+    none = (mean == 0) & (m2 == 0) & (m3 == 0) & (m4 == 0) & (lo == np.inf) & (
+        hi == -np.inf)  # fmt: skip
+    if not np.all(none | ~empty):
+        raise ValueError(f"{name}: the moments of no samples are not empty")
+    finite = ~empty & np.isfinite(lo) & np.isfinite(hi)
+    span = np.where(finite, hi - lo, 0.0)
+    scale = np.where(finite, np.maximum(np.abs(lo), np.abs(hi)), 0.0)
+    tol = 1e-3 * span + 1e-6 * scale
+    ok = (lo <= hi) & (mean >= lo - tol) & (mean <= hi + tol) & (m2 >= 0) & (
+        np.isfinite(m2) & np.isfinite(m3) & np.isfinite(m4))  # fmt: skip
+    if not np.all(ok | ~finite):
+        raise ValueError(f"{name}: moments that no finite samples have")
+    return count
 
 
 def _stored(sess, fingerprint, n_queries: int, record_depth: int):
@@ -1446,7 +1486,7 @@ def _stored(sess, fingerprint, n_queries: int, record_depth: int):
         if stored is not None:
             key = f"call{call}."
             shapes = _part_shapes(n_queries, record_depth, result=True)
-            _check_parts(sess.arrays, key, shapes)
+            _check_parts(sess.arrays, key, shapes, result=True)
             scalars = np.asarray(sess.arrays[key + "scalars"], np.float64)
             if scalars.shape != (4,) or not np.all(np.isfinite(scalars)):
                 raise ValueError(f"{key}scalars: {scalars.tolist()}")

@@ -22,7 +22,7 @@ from test_distributed import ESTIMATOR, PARAMS, RAYS, SCENE, assert_same_bits
 
 from mcrender import cli
 from mcrender.io import checkpoint, results
-from mcrender.stats import harness
+from mcrender.stats import harness, moments
 
 IDENT = checkpoint.identity("test", "config", 5, {"samples": 3000})
 
@@ -101,10 +101,38 @@ def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(tmp_path):
         harness.run(ESTIMATOR, SCENE, RAYS, PARAMS, 500, seed=6, lanes=64)
 
 
+def _edit(arrays, name, where, value):
+    """``arrays[name]`` with one value changed."""
+    array = np.array(arrays[name], np.float64)
+    array[where] = value
+    arrays[name] = array
+
+
+def test_moments_of_nan_or_infinite_samples_are_taken_as_they_are():
+    """The value checks of a stored state hold for any samples: an estimator whose
+    samples are NaN or infinite stores moments that are not refused."""
+    for bad in (np.nan, np.inf, -np.inf):
+        x = np.array([[1.0, 2.0, bad, 0.5], [1.0, 2.0, 3.0, 0.5]]).T  # two queries
+        m = moments.from_samples_host(x, axis=0)
+        count = harness._check_moments(np.stack([np.asarray(f) for f in m]), "m")
+        np.testing.assert_array_equal(count, [4, 4])
+    empty = moments.empty((3,))
+
+    def fields(m):
+        return np.stack([np.asarray(f, np.float64) for f in m])
+
+    np.testing.assert_array_equal(harness._check_moments(fields(empty), "e"), 0)
+    with pytest.raises(ValueError, match="no samples"):
+        harness._check_moments(fields(empty._replace(mean=np.ones(3))), "e")
+
+
 def test_a_damaged_state_of_this_run_is_refused_not_merged(tmp_path):
     """A checkpoint of this very run (its identity and fingerprint match) whose
     state was damaged or edited: chunks done beyond the grid or negative, a merge
-    state that no count of chunks gives, arrays missing or of other shapes.  Each is
+    state that no count of chunks gives, arrays missing or of other shapes, values
+    that no samples give (NaN or fractional counts, a mean outside [min, max], a
+    negative m2, parts of a query with other counts, a roulette count beyond the
+    walks).  Each is
     refused (CheckpointMismatch, exit 2) before any work; before, some gave
     tracebacks and ``done`` beyond the grid wrote results of a part of the run as if
     complete."""
@@ -150,6 +178,17 @@ def test_a_damaged_state_of_this_run_is_refused_not_merged(tmp_path):
         (None, lambda a: a.pop("current.b0.0.0"), "KeyError"),
         (None, lambda a: a.update({"current.b0.0.0": np.zeros((7, 3))}), "damaged"),
         (None, lambda a: a.update({"current.busy": np.zeros((2, 2))}), "occupancies"),
+        # well-formed arrays with values that no samples give
+        (None, lambda a: _edit(a, "current.b0.0.0", (0, 0, 0), np.nan), "whole"),
+        (None, lambda a: _edit(a, "current.b0.0.0", (0, 0, 2), 2.5), "whole"),
+        (None, lambda a: _edit(a, "current.b0.0.0", (0, 0, 1), 1.0), "unlike"),
+        (None, lambda a: _edit(a, "current.b0.0.2", (0, 0), 1.0), "unlike"),
+        (None, lambda a: _edit(a, "current.b0.0.0", (1, 0, 3), np.nan), "no finite"),
+        (None, lambda a: _edit(a, "current.b0.0.0", (1, 0, 3), 1e30), "no finite"),
+        (None, lambda a: _edit(a, "current.b0.0.0", (2, 0, 3), -1.0), "no finite"),
+        (None, lambda a: _edit(a, "current.b0.0.1", (4, 0, 0), np.inf), "no finite"),
+        (None, lambda a: _edit(a, "current.b0.0.rr", (0,), -1.0), "roulette"),
+        (None, lambda a: _edit(a, "current.b0.0.rr", (0,), 1e9), "roulette"),
     ]
     for edit_meta, edit_arrays, words in cases:
         with pytest.raises(harness.CheckpointMismatch, match=words):
