@@ -430,9 +430,13 @@ def _loop(
 def _narrow(width: int, carry):
     """The ``width`` lanes of ``carry`` to go on with: the active ones first (in
     order), then as many finished ones as needed (one lane per team only)."""
-    keep = jnp.argsort(~carry[2], stable=True)[:width]
+    return _take_lanes(carry, jnp.argsort(~carry[2], stable=True)[:width])
+
+
+def _take_lanes(carry, lanes):
+    """Lanes ``lanes`` of every per-lane array of ``carry`` (scalars as they are)."""
     return jax.tree.map(
-        lambda x: x if x.ndim == 0 else jnp.take(x, keep, axis=-1), carry
+        lambda x: x if x.ndim == 0 else jnp.take(x, lanes, axis=-1), carry
     )
 
 
@@ -443,11 +447,8 @@ def _slice(slices: int, carry):
     lanes = carry[2].shape[-1]
     width = -(-lanes // slices)
     padded = jnp.arange(slices * width, dtype=jnp.int32)
-    src = jnp.minimum(padded, lanes - 1)
     real = padded < lanes
-    whole = jax.tree.map(
-        lambda x: x if x.ndim == 0 else jnp.take(x, src, axis=-1), carry
-    )
+    whole = _take_lanes(carry, jnp.minimum(padded, lanes - 1))
     lane = whole[0]._replace(index=jnp.where(real, whole[0].index, -1))
     whole = (lane, whole[1], whole[2] & real, *whole[3:])
     return tuple(
@@ -1443,9 +1444,13 @@ def _check_parts(arrays, key: str, shapes: tuple, result: bool = False) -> None:
             raise ValueError(f"{name} is {got}, not {shape} floats")
     counts = [_check_moments(np.asarray(arrays[n], np.float64), n) for n in names[:-1]]
     walks = counts[2]
-    for first, other in ((0, 1), (0, 0), (2, 3)):
-        want = counts[first].reshape(len(walks), -1)[:, :1]
-        if not np.all(counts[other].reshape(len(walks), -1) == want):
+
+    def per_query(i):
+        return counts[i].reshape(len(walks), -1)
+
+    # each query: one count for the estimate's channels and terms, one for the walks
+    for first, other in ((0, 0), (0, 1), (2, 3)):
+        if not np.all(per_query(other) == per_query(first)[:, :1]):
             raise ValueError(f"{names[other]}: sample counts unlike {names[first]}'s")
     rr = np.asarray(arrays[names[-1]], np.float64)
     most = np.ones_like(walks) if result else walks
