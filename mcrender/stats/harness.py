@@ -513,13 +513,14 @@ _POOL = jax.jit(_pool)
 _CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
 _COMPILED: dict[Any, Any] = {}
 #: The chunk programs that :mod:`~mcrender.stats.programs` may keep on disk, with the
-#: structure of their results (a loop returns its carry, a pooling one of its slices;
-#: the prologue's and the slicing's are found by a trace, which is cheap).
+#: structure of their results from (static, dynamic): a loop returns its carry, a
+#: slicing that many copies of it, a pooling one of its slices; the prologue's is
+#: found by a trace (and kept in the file).
 _OUT_TREES = {
     _PROLOGUE: None,
-    _LOOP: lambda dynamic: jax.tree.structure(dynamic[-1]),
-    _SLICE: None,
-    _POOL: lambda dynamic: jax.tree.structure(dynamic[0][0]),
+    _LOOP: lambda static, dynamic: jax.tree.structure(dynamic[-1]),
+    _SLICE: lambda static, dynamic: jax.tree.structure((dynamic[0],) * static[0]),
+    _POOL: lambda static, dynamic: jax.tree.structure(dynamic[0][0]),
 }
 
 
@@ -567,7 +568,8 @@ def _prepared(kernel, static, dynamic, device=None) -> _Program:
     options = _CPU_OPTIONS if jax.default_backend() == "cpu" else {}
     ready = None
     if kernel in _OUT_TREES:  # a single-device chunk program: through the disk cache
-        ready = programs.prepare(kernel, static, dynamic, options, _OUT_TREES[kernel])
+        ready = programs.prepare(kernel, static, dynamic, options, _OUT_TREES[kernel],
+                                 device)  # fmt: skip
     if ready is None:
         lowered = kernel.lower(*static, *dynamic)
         ready = (lowered.out_info,
@@ -1825,7 +1827,7 @@ def _samples(estimator, record_depth, n, scene, rays, first, _n, seed, params):
 
 
 _SAMPLES = jax.jit(_samples, static_argnums=(0, 1, 2))
-_OUT_TREES[_SAMPLES] = lambda dynamic: jax.tree.structure(
+_OUT_TREES[_SAMPLES] = lambda static, dynamic: jax.tree.structure(
     (0, types.EstimatorInfo(0, 0, 0, 0))
 )
 

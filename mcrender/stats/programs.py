@@ -23,10 +23,14 @@ from ``python -c``) makes the program uncacheable: it is traced as without the
 cache.  A file that is truncated, altered (it carries the SHA-256 of its payload) or
 does not match the arguments is a miss, and is written again.
 
-A program is then always run through its export, ``jax.jit(exported.call)``, also on
-the run that writes it, so that a warm run computes the very program of a cold one;
-with the cache off the kernel is lowered directly, as before (the two give the same
-bits: ``tests/unit/test_cli.py``).  Only the single-device chunk programs of
+A program is then always run through its export, also on the run that writes it, so
+that a warm run computes the very program of a cold one: on the CPU its StableHLO is
+compiled (or read from JAX's persistent cache) as it is and run by the runtime
+(:func:`_load`, :class:`Loaded`), elsewhere through ``jax.jit(exported.call)``.  With
+the cache off the kernel is lowered directly, as before (they all give the same bits:
+``tests/unit/test_programs.py``, ``tests/unit/test_cli.py``).  The file also keeps the
+structure of the program's result where only a trace could tell it (a prologue's
+walk states), so that a hit traces nothing.  Only the single-device chunk programs of
 :mod:`mcrender.stats.harness` go through here.
 """
 
@@ -36,6 +40,8 @@ import dataclasses
 import enum
 import functools
 import hashlib
+import json
+import math
 import os
 import sys
 import tempfile
@@ -49,7 +55,7 @@ import numpy as np
 __all__ = ["enable", "folder", "prepare", "key_of", "Uncacheable", "Program"]
 
 #: Bumped whenever the key or the file layout changes.
-FORMAT = b"mcrender-program 1\n"
+FORMAT = b"mcrender-program 2\n"
 _FOLDER: Path | None = None
 #: Packages known by their version instead of a hash of their sources.
 _VERSIONED = frozenset({"jax", "jaxlib", "numpy", "ml_dtypes", "scipy"})
@@ -232,13 +238,18 @@ def _read(path: Path) -> bytes | None:
 
 
 def _write(path: Path, payload: bytes) -> None:
-    data = FORMAT + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+    digest = hashlib.sha256(payload).hexdigest().encode()
+    _replace(path, FORMAT + digest + b"\n" + payload)
+
+
+def _replace(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all (only speed: errors ignored)."""
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".program")
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
         with os.fdopen(fd, "wb") as stream:
             stream.write(data)
         os.replace(tmp, path)
-    except OSError:  # only speed
+    except OSError:
         try:
             os.unlink(tmp)
         except (OSError, UnboundLocalError):
@@ -277,14 +288,15 @@ def _specs(leaves) -> list:
     return out
 
 
-def prepare(kernel, static, dynamic, options: dict, out_tree):
+def prepare(kernel, static, dynamic, options: dict, out_tree, device=None):
     """``kernel`` with ``static`` for ``dynamic`` through the cache: (the shapes of
     its result, a function that compiles it into a :class:`Program`); None when the
     cache is off or cannot hold it (the caller lowers the kernel itself).
 
     A hit reads the file; a miss traces the kernel now and writes the file.
-    ``out_tree(dynamic)`` is the structure of the kernel's result, or None if only a
-    trace can tell (then :func:`jax.eval_shape` traces it, on a hit too)."""
+    ``out_tree(static, dynamic)`` is the structure of the kernel's result, or None
+    if only a trace can tell: then :func:`jax.eval_shape` traces it on a miss, and
+    the file keeps it (:func:`_describe`) for a hit to rebuild without a trace."""
     where = _FOLDER
     if where is None or jax.config.jax_disable_jit:
         return None
@@ -295,17 +307,11 @@ def prepare(kernel, static, dynamic, options: dict, out_tree):
     leaves, in_tree = jax.tree.flatten(dynamic)
     specs = _specs(leaves)
     path = where / f"{name}.program"
-    exported = None
-    payload = _read(path)
-    if payload is not None:
-        try:
-            exported = jax.export.deserialize(bytearray(payload))
-        except Exception:  # noqa: BLE001 - a damaged file is a miss
-            exported = None
-        if exported is not None and not _fits(exported, specs):
-            exported = None
-    tree = out_tree(dynamic) if out_tree is not None else None
-    if exported is None:
+    tree = out_tree(static, dynamic) if out_tree is not None else None
+    exported = _hit(_read(path), specs, in_tree, tree)
+    if exported is not None:
+        exported, tree = exported
+    else:
         fn = getattr(kernel, "__wrapped__", kernel)
 
         def flat(*xs):
@@ -317,21 +323,187 @@ def prepare(kernel, static, dynamic, options: dict, out_tree):
             payload = exported.serialize()
         except Exception:  # noqa: BLE001 - what export cannot hold is traced as before
             return None
-        _write(path, bytes(payload))
-    if tree is None:
-        shapes = jax.eval_shape(functools.partial(kernel, *static), *dynamic)
-        tree = jax.tree.structure(shapes)
+        described = None
+        if tree is None:
+            shapes = jax.eval_shape(functools.partial(kernel, *static), *dynamic)
+            tree = jax.tree.structure(shapes)
+            described = _describe(tree, in_tree)
+        head = json.dumps(described, separators=(",", ":")).encode()
+        _write(path, head + b"\n" + bytes(payload))
     if tree.num_leaves != len(exported.out_avals):
         return None
     out_avals = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
                  for a in exported.out_avals]  # fmt: skip
 
     def build() -> Program:
-        call = jax.jit(exported.call).lower(*specs)
-        compiled = call.compile(compiler_options=options)
+        compiled = _load(exported, specs, options, device)
+        if compiled is None:
+            call = jax.jit(exported.call).lower(*specs)
+            compiled = call.compile(compiler_options=options)
         return Program(compiled, in_tree, tree, out_avals)
 
     return jax.tree.unflatten(tree, out_avals), build
+
+
+def _hit(payload, specs, in_tree, tree):
+    """(the export, the result's structure) that ``payload`` holds, or None (a
+    miss: damaged, for other arguments, or a structure it cannot give)."""
+    if payload is None:
+        return None
+    head, newline, body = payload.partition(b"\n")
+    if not newline:
+        return None
+    try:
+        described = json.loads(head)
+        exported = jax.export.deserialize(bytearray(body))
+    except Exception:  # noqa: BLE001 - a damaged file is a miss
+        return None
+    if not _fits(exported, specs):
+        return None
+    if tree is None:
+        tree = _rebuild(described, in_tree)
+        if tree is None:
+            return None
+    return exported, tree
+
+
+# --- the structure of a result, kept as data ----------------------------------------
+#
+# A prologue's result holds the walks' states, whose structure only a trace of the
+# estimator can tell (about 0.13 s of a warm start on the Cornell box).  The file
+# keeps it as JSON: a leaf is "*", None is null, a node [module, qualified name,
+# auxiliary data, children].  Auxiliary data is null, a JSON literal (["=", value],
+# a tuple as {"t": [...]}) or the k-th auxiliary data of the arguments' own
+# structure (["in", k]: a static field such as a sampler's stream, an object that
+# JSON cannot hold).  A hit looks each type up among the modules already imported,
+# by their dictionaries (nothing is imported, no attribute hook runs), and asks
+# JAX's pytree registry to rebuild the node; the rebuilt structure must describe as
+# the stored one, or the hit is a miss.
+
+
+def _auxiliaries(treedef) -> list:
+    """The auxiliary data of the nodes of ``treedef`` that are not None, in order."""
+    out = []
+
+    def walk(t):
+        node = t.node_data()
+        if node is None:
+            return
+        if node[1] is not None:
+            out.append(node[1])
+        for child in t.children():
+            walk(child)
+
+    walk(treedef)
+    return out
+
+
+_NOT_LITERAL = object()
+
+
+def _literal(x):
+    """``x`` as JSON (a tuple as {"t": [...]}), or ``_NOT_LITERAL``."""
+    if x is None or type(x) in (bool, str):
+        return x
+    if type(x) in (int, float):
+        return x if math.isfinite(x) else _NOT_LITERAL
+    if type(x) in (tuple, list):
+        items = [_literal(v) for v in x]
+        if any(v is _NOT_LITERAL for v in items):
+            return _NOT_LITERAL
+        return {"t": items} if type(x) is tuple else items
+    return _NOT_LITERAL
+
+
+def _unliteral(x):
+    if isinstance(x, dict):
+        if set(x) != {"t"} or not isinstance(x["t"], list):
+            raise ValueError("not a literal")
+        return tuple(_unliteral(v) for v in x["t"])
+    if isinstance(x, list):
+        return [_unliteral(v) for v in x]
+    return x
+
+
+def _describe(treedef, in_tree) -> Any:
+    """``treedef`` as JSON data (None if some node cannot be described)."""
+
+    def aux(a):
+        if a is None:
+            return None
+        lit = _literal(a)
+        if lit is not _NOT_LITERAL:
+            return ["=", lit]
+        described = _value(a)
+        if described in pool:
+            return ["in", pool.index(described)]
+        raise Uncacheable("auxiliary data neither literal nor of the arguments")
+
+    def walk(t):
+        node = t.node_data()
+        if node is None:
+            return "*"
+        kind, data = node
+        if kind is type(None):
+            return None
+        return [kind.__module__, kind.__qualname__, aux(data),
+                [walk(c) for c in t.children()]]  # fmt: skip
+
+    try:
+        pool = [_value(a) for a in _auxiliaries(in_tree)]
+        return walk(treedef)
+    except (Uncacheable, RecursionError):
+        return None
+
+
+def _lookup(module: str, qualname: str) -> type:
+    """The class ``module.qualname`` of a module already imported."""
+    obj = sys.modules.get(module) if isinstance(module, str) else None
+    if obj is None or not isinstance(qualname, str):
+        raise ValueError(f"no module {module!r} imported")
+    for part in qualname.split("."):
+        obj = vars(obj).get(part) if hasattr(obj, "__dict__") else None
+    if not isinstance(obj, type):
+        raise ValueError(f"{module}.{qualname} is not a class")
+    return obj
+
+
+def _rebuild(described, in_tree):
+    """The structure that :func:`_describe` wrote, or None."""
+    if described is None:
+        return None
+    pool = _auxiliaries(in_tree)
+    registry = jax.tree_util.default_registry
+    leaf, empty = jax.tree.structure(0), jax.tree.structure(None)
+
+    def aux(a):
+        if a is None:
+            return None
+        kind, value = a
+        if kind == "=":
+            return _unliteral(value)
+        if kind == "in" and type(value) is int and 0 <= value < len(pool):
+            return pool[value]
+        raise ValueError("unknown auxiliary data")
+
+    def walk(d):
+        if d == "*":
+            return leaf
+        if d is None:
+            return empty
+        module, qualname, data, children = d
+        node = (_lookup(module, qualname), aux(data))
+        return jax.tree_util.PyTreeDef.from_node_data_and_children(
+            registry, node, [walk(c) for c in children]
+        )
+
+    try:
+        tree = walk(described)
+        # JAX builds a node of any arity: one built from its leaves must be the same
+        same = jax.tree.structure(tree.unflatten(range(tree.num_leaves))) == tree
+    except (ValueError, TypeError, KeyError, RuntimeError):  # (RecursionError too)
+        return None
+    return tree if same and _describe(tree, in_tree) == described else None
 
 
 def _fits(exported, specs) -> bool:
@@ -342,3 +514,93 @@ def _fits(exported, specs) -> bool:
         return False
     return all(tuple(a.shape) == tuple(s.shape) and a.dtype == s.dtype
                for a, s in zip(avals, specs, strict=True))  # fmt: skip
+
+
+# --- loading without a lowering ------------------------------------------------------
+
+
+class Loaded:
+    """An exported program compiled for one CPU device and run by the runtime itself
+    (what :func:`_load` returns): called with the flat leaves of the arguments, it
+    returns the flat leaves of the result."""
+
+    def __init__(self, executable, device, kept, specs):
+        self._executable = executable
+        self._device = device
+        self._kept = kept
+        self._specs = [specs[i] for i in kept]
+
+    def __call__(self, *leaves):
+        args = []
+        for i, spec in zip(self._kept, self._specs, strict=True):
+            x = leaves[i]
+            if not isinstance(x, jax.Array) or x.sharding.device_set != {self._device}:
+                x = jax.device_put(x, self._device)
+            if x.shape != spec.shape or x.dtype != spec.dtype:
+                raise TypeError(
+                    f"argument {i}: {x.dtype}{list(x.shape)}, "
+                    f"expected {spec.dtype}{list(spec.shape)}"
+                )
+            args.append(x)
+        results = self._executable.execute_sharded(args)
+        return [out for (out,) in results.disassemble_into_single_device_arrays()]
+
+
+def _load(exported, specs, options: dict, device) -> Loaded | None:
+    """``exported`` compiled for ``device``, or read from JAX's persistent cache,
+    without lowering a call to it; None where this does not apply (not the CPU, a
+    program with effects, constants or several platforms or devices, or JAX's
+    checks of results for NaN or infinities on).
+
+    ``jax.jit(exported.call)`` lowers a call to the program, and JAX's lowering of
+    such a call on the CPU first imports ``scipy.linalg`` (to register its LAPACK
+    kernels; about 0.12 s, a tenth of a warm start) whether or not the program uses
+    it.  Here the program's own StableHLO is compiled through the same function
+    JAX's ``jit`` compiles with, which consults the persistent compilation cache, so
+    a warm start reads the executable as before.  The result is the same program,
+    so the same bits (``tests/unit/test_programs.py``)."""
+    if device is None:
+        device = jax.local_devices()[0]
+    if (
+        device.platform != "cpu"
+        or tuple(exported.platforms) != ("cpu",)
+        or exported.nr_devices != 1
+        or exported.ordered_effects
+        or exported.unordered_effects
+        or exported.uses_global_constants
+        or jax.config.jax_debug_nans  # jit's checks of each result
+        or jax.config.jax_debug_infs
+    ):
+        return None
+    try:  # JAX's own compile path: internal modules (the jax requirement pins them)
+        from jax._src import compiler
+        from jax._src.interpreters import mlir
+        from jax._src.lib import _jax, xla_client
+        from jax._src.lib.mlir import ir
+    except ImportError:  # another JAX: lowered as by jit
+        return None
+    backend = device.client
+    with mlir.make_ir_context() as context, ir.Location.unknown(context):
+        serialized = exported.mlir_module_serialized
+        module = _jax.mlir.deserialize_portable_artifact(serialized)
+        try:
+            compile_options = compiler.get_compile_options(
+                num_replicas=1,
+                num_partitions=1,
+                device_assignment=np.array([[device]], dtype=object),
+                env_options_overrides=dict(options),
+                detailed_logging=compiler.use_detailed_logging(module),
+                backend=backend,
+            )
+        except (TypeError, AttributeError):  # another JAX: lowered as by jit
+            return None
+        executable = compiler.compile_or_get_cached(
+            backend,
+            module,
+            np.array([device], dtype=object),
+            compile_options,
+            [],
+            xla_client.DeviceList((device,)),
+        )
+    return Loaded(executable, device, tuple(exported.module_kept_var_idx), specs)
+

@@ -8,13 +8,17 @@ anew and what cannot be described is never cached.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import types
+from typing import NamedTuple
 
 import jax
 import numpy as np
 import pytest
 from _cornell import cornell_case
 
+from mcrender.sampling import sequences, streams
 from mcrender.stats import harness, programs
 
 SIZE, SPP = 16, 4
@@ -59,8 +63,30 @@ def _files(folder):
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
 
 
+@pytest.fixture
+def traces(monkeypatch):
+    """How many results' structures were found by a trace since the test began."""
+    calls = []
+    eval_shape = jax.eval_shape
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return eval_shape(*args, **kwargs)
+
+    monkeypatch.setattr(jax, "eval_shape", counted)
+    return calls
+
+
+def _loaded():
+    """The chunk programs in memory that run without a lowering (``Loaded``)."""
+    assert all(p.ready for p in harness._COMPILED.values())
+    ready = [getattr(p.compile(), "_compiled", None)
+             for p in harness._COMPILED.values()]  # fmt: skip
+    return [p for p in ready if isinstance(p, programs.Loaded)]
+
+
 def test_a_warm_run_loads_every_program_and_computes_the_same_bits(
-    setup, monkeypatch, tmp_path, exports
+    setup, monkeypatch, tmp_path, exports, traces
 ):
     off = _run(setup, monkeypatch, None)
     assert not exports  # the cache off: the kernels are lowered directly
@@ -68,11 +94,90 @@ def test_a_warm_run_loads_every_program_and_computes_the_same_bits(
     stored = _files(tmp_path)
     assert len(stored) == len(exports) >= 2  # a prologue and a loop at least
     assert all(name.endswith(".program") for name in stored)
+    assert traces  # the prologue's result: a trace, on a miss
+    del traces[:]
     warm = _run(setup, monkeypatch, tmp_path)
     assert len(exports) == len(stored)  # nothing traced again
+    assert not traces  # the prologue's result structure was read from its file
     assert _files(tmp_path) == stored
+    # on the CPU every program runs without a lowering of a call to it
+    assert len(_loaded()) == len(harness._COMPILED) >= 2
     _same_bits(cold, off)
     _same_bits(warm, off)
+
+
+class _Pair(NamedTuple):
+    a: object
+    b: object
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Tagged:
+    x: object
+    tag: object = dataclasses.field(metadata={"static": True})
+
+
+class _Unregistered:
+    pass
+
+
+def test_the_structure_of_a_result_is_kept_as_data_and_rebuilt():
+    stream = streams.stream_seed(1).stream  # an object JSON cannot hold
+    arguments = jax.tree.structure((streams.stream_seed(1), 0))
+    result = jax.tree.structure(
+        (_Pair(1, [2, None]), {"k": _Tagged(3, stream)},
+         _Tagged(4, ("label", 2, 0.5, True, None)), None)
+    )  # fmt: skip
+    described = programs._describe(result, arguments)
+    assert described is not None
+    text = json.dumps(described)  # plain JSON, through text
+    assert programs._rebuild(json.loads(text), arguments) == result
+    # the stream is the arguments' own object (["in", k])
+    assert '["in", 0]' in text
+    # an object neither literal nor among the arguments' cannot be kept
+    foreign = jax.tree.structure(_Tagged(1, sequences.Sobol()))
+    assert programs._describe(foreign, arguments) is None
+    unknown = jax.tree.structure(_Tagged(1, object()))
+    assert programs._describe(unknown, arguments) is None
+
+    def rebuilt(edit):
+        d = json.loads(text)
+        edit(d)
+        return programs._rebuild(d, arguments)
+
+    # a stored structure that does not rebuild as itself is a miss (None)
+    pair = (3, 0)  # where the _Pair node is
+    tagged = (3, 1, 3, 0)  # the _Tagged node inside the dict
+
+    def at(d, where):
+        for i in where:
+            d = d[i]
+        return d
+
+    assert rebuilt(lambda d: at(d, pair).__setitem__(0, "no_such_module")) is None
+    assert rebuilt(lambda d: at(d, pair).__setitem__(1, "_Unregistered")) is None
+    assert rebuilt(lambda d: at(d, pair).__setitem__(1, "NoSuchClass")) is None
+    assert rebuilt(lambda d: at(d, pair)[3].append("*")) is None  # a leaf too many
+    assert rebuilt(lambda d: at(d, tagged).__setitem__(2, ["in", 7])) is None
+    assert rebuilt(lambda d: at(d, tagged).__setitem__(2, ["eval", "1"])) is None
+    assert rebuilt(lambda d: at(d, tagged).__setitem__(2, ["=", {"t": 1}])) is None
+    assert programs._rebuild(None, arguments) is None
+
+
+def test_a_loaded_program_refuses_arguments_of_other_shapes(
+    setup, monkeypatch, tmp_path
+):
+    _run(setup, monkeypatch, tmp_path)
+    _run(setup, monkeypatch, tmp_path)
+    (loaded, *_) = _loaded()
+    spec = loaded._specs[0]
+    leaves = [None] * (max(loaded._kept) + 1)
+    for i, s in zip(loaded._kept, loaded._specs, strict=True):
+        leaves[i] = np.zeros(s.shape, s.dtype)
+    leaves[loaded._kept[0]] = np.zeros((*spec.shape, 2), spec.dtype)
+    with pytest.raises(TypeError, match="argument"):
+        loaded(*leaves)
 
 
 def test_a_damaged_program_is_a_miss_and_is_written_again(
