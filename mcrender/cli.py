@@ -41,6 +41,8 @@ class _Incomplete(Exception):
 
 #: This process's place in a multi-process job (:mod:`mcrender.distributed`), or None.
 _EXCHANGE = None
+#: Whether this process joined one (its exit is then Python's: :func:`_exit_now`).
+_JOINED = False
 #: Flags that change how a job runs, not its results (left out of its identity).
 _JOB_FLAGS = {"command", "config", "processes", "coordinator", "num_processes",
               "process_id", "distributed", "resume", "time_limit",
@@ -970,12 +972,46 @@ def main(argv: list[str] | None = None) -> int:
     import warnings
 
     warnings.showwarning = _show_warning
+    # Python's collector runs every 700 net allocations, and every 100th time over
+    # all objects: a start imports JAX and makes ~10^6 objects that live to the end,
+    # so it ran 250-400 times (two or three full passes), 0.1 s of a warm render
+    # and 0.22 s of the quickstart.  At 20000 it runs 8-13 times, nothing full
+    # (benchmarks/README.md); garbage cycles are still collected.
+    gc.set_threshold(20_000, 20, 20)
     status = _main(None)
     # about to exit: Python's last garbage collection walks every object JAX made
     # (0.1-0.2 s of a 2.5 s warm render, benchmarks/README.md); frozen, they are
     # skipped, and the exit gives the memory back anyway
     gc.freeze()
+    _exit_now(status)
     return status
+
+
+def _exit_now(status: int) -> None:
+    """End the process with ``status`` at once where nothing is left to do: the
+    interpreter's teardown is then JAX's clean-up of its backends and caches and the
+    freeing of every module, 0.07-0.1 s of a 2 s warm render (benchmarks/README.md),
+    for memory the exit gives back anyway.  Every output is written and closed by
+    then (each file whole, by a rename); the standard streams are flushed here.
+    Returns, for Python's own exit, in a process of a multi-process job (JAX's
+    shutdown barrier), while a thread of ours still runs, or if a stream cannot be
+    flushed (Python reports it)."""
+    if _JOINED or "jax" not in sys.modules:
+        return
+    import threading
+
+    main = threading.main_thread()
+    running = [t for t in threading.enumerate() if t is not main and not t.daemon]
+    if any(t.is_alive() for t in running):
+        return
+    try:
+        if "logging" in sys.modules:
+            sys.modules["logging"].shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        return
+    os._exit(status)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -1076,6 +1112,8 @@ def _join(args) -> None:
         raise _BadInput(f"--process-id must be < --num-processes, got {wanted[2]}")
     from mcrender import distributed
 
+    global _JOINED
+    _JOINED = True  # the exit is JAX's (its shutdown barrier), not _exit_now's
     _EXCHANGE = distributed.initialize(*wanted)
 
 

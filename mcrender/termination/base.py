@@ -198,6 +198,17 @@ def concrete(value):
     return arr if arr.ndim == 0 else None
 
 
+def param(value, dtype):
+    """``value`` as a parameter of ``dtype``: a host number (Python or NumPy) as a
+    NumPy scalar, a JAX array or traced value through ``jnp.asarray``.  The kernels
+    see the same shapes and dtypes either way; a host number just costs no device
+    operation (the first eager one of a process dispatches, and compiles, a
+    conversion: 0.02 s of a start)."""
+    if isinstance(value, jax.Array):
+        return jnp.asarray(value, dtype)
+    return np.asarray(value, dtype)
+
+
 @dataclasses.dataclass(frozen=True)
 class PolicyConfig(schema.PluginSettings, abc.ABC):
     """Host side of a termination policy: its settings and what the hosts read.

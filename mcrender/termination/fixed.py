@@ -38,7 +38,7 @@ DEPTH = schema.Integer(0, schema.MAX_DEPTH)
 def FixedDepth(max_depth) -> base.Termination:  # noqa: N802 (reads as a type)
     """Truncation after N bounces: terms L_0 … L_N only (biased by -Σ_{k>N} L_k)."""
     _check(DEPTH, max_depth, "max_depth")
-    return base.bind(POLICY, FixedDepthParams(jnp.asarray(max_depth, jnp.int32)))
+    return base.bind(POLICY, FixedDepthParams(base.param(max_depth, np.int32)))
 
 
 def _check(domain, value, name: str) -> None:

@@ -63,7 +63,7 @@ def RussianRoulette(q, start_depth=0) -> base.Termination:  # noqa: N802
     _check_open_unit(q, "q")
     _check(DEPTH, start_depth, "start_depth")
     params = RouletteParams(
-        jnp.asarray(q, jnp.float32), jnp.asarray(start_depth, jnp.int32)
+        base.param(q, np.float32), base.param(start_depth, np.int32)
     )
     return base.bind(POLICY, params)
 

@@ -86,7 +86,7 @@ def shadow_roulette(threshold, floor=0.1) -> base.Termination:
     if f is not None and not (np.isfinite(f) and 0.0 < np.float32(f) <= 1.0):
         raise ValueError(f"shadow floor must lie in (0, 1], got {floor!r}")
     params = ShadowParams(
-        jnp.asarray(threshold, jnp.float32), jnp.asarray(floor, jnp.float32)
+        base.param(threshold, np.float32), base.param(floor, np.float32)
     )
     return base.bind(POLICY, params)
 

@@ -52,7 +52,7 @@ def ThroughputRoulette(start_depth=0, max_survival=0.95) -> base.Termination:  #
     _check(DEPTH, start_depth, "start_depth")
     _check_open_unit(max_survival, "max_survival")
     params = ThroughputParams(
-        jnp.asarray(start_depth, jnp.int32), jnp.asarray(max_survival, jnp.float32)
+        base.param(start_depth, np.int32), base.param(max_survival, np.float32)
     )
     return base.bind(POLICY, params)
 
