@@ -377,8 +377,9 @@ def _hit(payload, specs, in_tree, tree):
 # structure (["in", k]: a static field such as a sampler's stream, an object that
 # JSON cannot hold).  A hit looks each type up among the modules already imported,
 # by their dictionaries (nothing is imported, no attribute hook runs), and asks
-# JAX's pytree registry to rebuild the node; the rebuilt structure must describe as
-# the stored one, or the hit is a miss.
+# JAX's pytree registry to rebuild the node.  The structure must then unflatten
+# (each registered class's own unflattening, on placeholder leaves) into what has
+# that structure again, and describe as the stored one, or the hit is a miss.
 
 
 def _auxiliaries(treedef) -> list:
