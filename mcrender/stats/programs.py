@@ -296,7 +296,8 @@ def prepare(kernel, static, dynamic, options: dict, out_tree, device=None):
     A hit reads the file; a miss traces the kernel now and writes the file.
     ``out_tree(static, dynamic)`` is the structure of the kernel's result, or None
     if only a trace can tell: then :func:`jax.eval_shape` traces it on a miss, and
-    the file keeps it (:func:`_describe`) for a hit to rebuild without a trace."""
+    the file keeps it (:func:`_describe`) for a hit to rebuild without a trace.
+    Where it cannot be kept (JSON null) or rebuilt, a hit traces it too."""
     where = _FOLDER
     if where is None or jax.config.jax_disable_jit:
         return None
@@ -308,9 +309,11 @@ def prepare(kernel, static, dynamic, options: dict, out_tree, device=None):
     specs = _specs(leaves)
     path = where / f"{name}.program"
     tree = out_tree(static, dynamic) if out_tree is not None else None
-    exported = _hit(_read(path), specs, in_tree, tree)
-    if exported is not None:
-        exported, tree = exported
+    hit = _hit(_read(path), specs)
+    if hit is not None:
+        exported, described = hit
+        if tree is None:  # None where the file cannot give it: traced below
+            tree = _rebuild(described, in_tree)
     else:
         fn = getattr(kernel, "__wrapped__", kernel)
 
@@ -323,11 +326,12 @@ def prepare(kernel, static, dynamic, options: dict, out_tree, device=None):
             payload = exported.serialize()
         except Exception:  # noqa: BLE001 - what export cannot hold is traced as before
             return None
-        described = None
-        if tree is None:
-            shapes = jax.eval_shape(functools.partial(kernel, *static), *dynamic)
-            tree = jax.tree.structure(shapes)
-            described = _describe(tree, in_tree)
+    traced = tree is None
+    if traced:
+        shapes = jax.eval_shape(functools.partial(kernel, *static), *dynamic)
+        tree = jax.tree.structure(shapes)
+    if hit is None:
+        described = _describe(tree, in_tree) if traced else None
         head = json.dumps(described, separators=(",", ":")).encode()
         _write(path, head + b"\n" + bytes(payload))
     if tree.num_leaves != len(exported.out_avals):
@@ -345,9 +349,9 @@ def prepare(kernel, static, dynamic, options: dict, out_tree, device=None):
     return jax.tree.unflatten(tree, out_avals), build
 
 
-def _hit(payload, specs, in_tree, tree):
-    """(the export, the result's structure) that ``payload`` holds, or None (a
-    miss: damaged, for other arguments, or a structure it cannot give)."""
+def _hit(payload, specs):
+    """(the export, the description of its result's structure) that ``payload``
+    holds, or None (a miss: damaged, or for other arguments)."""
     if payload is None:
         return None
     head, newline, body = payload.partition(b"\n")
@@ -360,11 +364,7 @@ def _hit(payload, specs, in_tree, tree):
         return None
     if not _fits(exported, specs):
         return None
-    if tree is None:
-        tree = _rebuild(described, in_tree)
-        if tree is None:
-            return None
-    return exported, tree
+    return exported, described
 
 
 # --- the structure of a result, kept as data ----------------------------------------

@@ -106,6 +106,29 @@ def test_a_warm_run_loads_every_program_and_computes_the_same_bits(
     _same_bits(warm, off)
 
 
+@pytest.mark.parametrize("head", [b"null", b'["no_such_module", "X", null, []]'])
+def test_a_structure_the_file_cannot_give_is_traced_on_a_hit(
+    setup, monkeypatch, tmp_path, exports, traces, head
+):
+    """A kept structure that is null (it could not be described) or does not
+    rebuild: the hit traces the structure (as before the file kept it), and neither
+    exports nor writes the program again."""
+    cold = _run(setup, monkeypatch, tmp_path)
+    kept = [n for n, data in _files(tmp_path).items()
+            if not data.split(b"\n", 2)[2].startswith(b"null")]  # fmt: skip
+    assert kept  # the prologue's structure at least
+    for name in kept:
+        payload = programs._read(tmp_path / name)
+        programs._write(tmp_path / name, head + b"\n" + payload.partition(b"\n")[2])
+    stored = _files(tmp_path)
+    exported = len(exports)
+    traces.clear()
+    warm = _run(setup, monkeypatch, tmp_path)
+    assert len(exports) == exported and _files(tmp_path) == stored
+    assert len(traces) == len(kept)
+    _same_bits(warm, cold)
+
+
 class _Pair(NamedTuple):
     a: object
     b: object
