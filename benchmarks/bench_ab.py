@@ -39,14 +39,21 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def import_baseline(rev: str, folder: Path):
-    """The package of commit ``rev`` as ``mcrender_base``."""
+def export_package(rev: str, folder: Path) -> Path:
+    """The ``mcrender`` package of commit ``rev``, extracted under ``folder``
+    (returned: put it first on the path to import that commit's package)."""
     data = subprocess.run(
         ["git", "-C", str(ROOT), "archive", "--format=tar", rev, "mcrender"],
         capture_output=True, check=True,
     ).stdout
     with tarfile.open(fileobj=io.BytesIO(data)) as tar:
         tar.extractall(folder, filter="data")
+    return folder
+
+
+def import_baseline(rev: str, folder: Path):
+    """The package of commit ``rev`` as ``mcrender_base``."""
+    export_package(rev, folder)
     (folder / "mcrender").rename(folder / "mcrender_base")
     name = re.compile(r"\bmcrender\b(?!_)")  # imports, resources.files("mcrender")
     for path in (folder / "mcrender_base").rglob("*.py"):

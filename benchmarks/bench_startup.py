@@ -5,9 +5,10 @@
 
 Each repeat runs the command once in a fresh ``python -m mcrender.cli`` process for
 this tree and (with ``--baseline``) for commit REV, exported with ``git archive``
-into a temporary folder and put first on ``PYTHONPATH``; the two alternate, so a
-change of machine load hits both alike.  Both use one compilation cache (their own
-entries: a program's key hashes its sources), warmed by one run each first.
+into a temporary folder (``bench_ab.export_package``) and put first on
+``PYTHONPATH``; the two alternate, so a change of machine load hits both alike.
+Both use one compilation cache (their own entries: a program's key hashes its
+sources), warmed by one run each first.
 
 * ``render``: ``mcrender render cornell-box --spp 64`` (the issue's command); its
   own work is the render seconds it prints.
@@ -25,28 +26,17 @@ estimate of what a start costs; the median says what a user sees at that load.
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
 
+from bench_ab import export_package
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def export(rev: str, folder: Path) -> Path:
-    """The ``mcrender`` package of commit ``rev`` under ``folder`` (returned)."""
-    data = subprocess.run(
-        ["git", "-C", str(ROOT), "archive", "--format=tar", rev, "mcrender"],
-        capture_output=True, check=True,
-    ).stdout  # fmt: skip
-    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
-        tar.extractall(folder, filter="data")
-    return folder
 
 
 def once(tree: Path, command: str, work: Path) -> tuple[float, float | None]:
@@ -88,7 +78,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         trees = {"this": ROOT}
         if args.baseline:
-            trees[args.baseline] = export(args.baseline, tmp / "base")
+            trees[args.baseline] = export_package(args.baseline, tmp / "base")
         work = tmp / "work"
         work.mkdir()
         load = os.getloadavg()[0]

@@ -996,7 +996,7 @@ def _exit_now(status: int) -> None:
     Returns, for Python's own exit, in a process of a multi-process job (JAX's
     shutdown barrier), while a thread of ours still runs, or if a stream cannot be
     flushed (Python reports it)."""
-    if _JOINED or "jax" not in sys.modules:
+    if _JOINED:
         return
     import threading
 

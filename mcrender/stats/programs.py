@@ -238,18 +238,13 @@ def _read(path: Path) -> bytes | None:
 
 
 def _write(path: Path, payload: bytes) -> None:
-    digest = hashlib.sha256(payload).hexdigest().encode()
-    _replace(path, FORMAT + digest + b"\n" + payload)
-
-
-def _replace(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` whole or not at all (only speed: errors ignored)."""
+    data = FORMAT + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".program")
         with os.fdopen(fd, "wb") as stream:
             stream.write(data)
         os.replace(tmp, path)
-    except OSError:
+    except OSError:  # only speed
         try:
             os.unlink(tmp)
         except (OSError, UnboundLocalError):
@@ -532,17 +527,19 @@ class Loaded:
         self._specs = [specs[i] for i in kept]
 
     def __call__(self, *leaves):
-        args = []
-        for i, spec in zip(self._kept, self._specs, strict=True):
-            x = leaves[i]
-            if not isinstance(x, jax.Array) or x.sharding.device_set != {self._device}:
-                x = jax.device_put(x, self._device)
+        args = [leaves[i] for i in self._kept]
+        away = [k for k, x in enumerate(args) if not isinstance(x, jax.Array)
+                or x.sharding.device_set != {self._device}]  # fmt: skip
+        if away:  # host values (a loop's stop width, ...): one transfer for all
+            moved = jax.device_put([args[k] for k in away], self._device)
+            for k, x in zip(away, moved, strict=True):
+                args[k] = x
+        for i, x, spec in zip(self._kept, args, self._specs, strict=True):
             if x.shape != spec.shape or x.dtype != spec.dtype:
                 raise TypeError(
                     f"argument {i}: {x.dtype}{list(x.shape)}, "
                     f"expected {spec.dtype}{list(spec.shape)}"
                 )
-            args.append(x)
         results = self._executable.execute_sharded(args)
         return [out for (out,) in results.disassemble_into_single_device_arrays()]
 
